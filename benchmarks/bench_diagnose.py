@@ -19,7 +19,7 @@ from pathlib import Path
 sys.path.insert(0, str(Path(__file__).resolve().parent.parent))
 
 from mkm_ros.config import default_config_path, load_settings  # noqa: E402
-from mkm_ros.data.acd import load_acd  # noqa: E402
+from mkm_ros.data.load import load_acd  # noqa: E402
 from mkm_ros.diagnosis.pipeline import DEFAULT_SUBSTEPS, run_diagnosis  # noqa: E402
 from mkm_ros.fitting.fit import fit  # noqa: E402
 from mkm_ros.fitting.problem import build_problem  # noqa: E402

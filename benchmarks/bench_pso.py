@@ -24,7 +24,7 @@ import numpy as np
 from scipy.integrate import odeint
 
 from mkm_ros.config import default_config_path, load_settings
-from mkm_ros.data.acd import load_acd
+from mkm_ros.data.load import load_acd
 from mkm_ros.fitting.fit import BoundWarning, fit
 from mkm_ros.fitting.problem import build_problem
 

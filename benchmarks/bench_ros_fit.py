@@ -29,7 +29,7 @@ sys.path.insert(0, str(ROOT))
 CONFIG = ROOT / 'config' / 'barrier_nhtsa.yaml'
 
 from mkm_ros.config import load_settings  # noqa: E402
-from mkm_ros.data.acd import load_acd  # noqa: E402
+from mkm_ros.data.load import load_acd  # noqa: E402
 from mkm_ros.fitting.fit import fit  # noqa: E402
 from mkm_ros.fitting.problem import build_problem  # noqa: E402
 from bench_rate import stop  # noqa: E402 - the same SIGINT-then-SIGKILL of a process group

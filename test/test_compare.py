@@ -8,7 +8,7 @@ from std_msgs.msg import String
 
 from mkm_ros.cli.main import main
 from mkm_ros.config import default_config_path, load_settings
-from mkm_ros.data.acd import load_acd
+from mkm_ros.data.load import load_acd
 from mkm_ros.fitting.fit import evaluate
 from mkm_ros.fitting.problem import build_problem
 from mkm_ros.logging.mcap_io import McapRecorder

@@ -6,7 +6,8 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from mkm_ros.data.acd import AcdData, bundled_acd_path, load_acd, read_acd_csv, write_acd_csv
+from mkm_ros.data.acd import AcdData, read_acd_csv, write_acd_csv
+from mkm_ros.data.load import bundled_acd_path, load_acd
 from mkm_ros.data.ev5 import barrier_force, body_channels, ev5_to_acd, read_ev5
 from mkm_ros.errors import InputError
 from mkm_ros.signals.cfc import cfc_filter, integrate_pulse, remove_bias

@@ -5,7 +5,8 @@ import numpy as np
 import pytest
 
 from mkm_ros.config import default_config_path, load_settings
-from mkm_ros.data.acd import AcdData, load_acd
+from mkm_ros.data.acd import AcdData
+from mkm_ros.data.load import load_acd
 from mkm_ros.fitting.fit import BoundWarning, fit
 from mkm_ros.fitting.problem import build_problem
 from mkm_ros.model.chain import two_mass

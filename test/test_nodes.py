@@ -20,7 +20,7 @@ from std_srvs.srv import Trigger
 
 import rosutil
 from mkm_ros.config import default_config_path, load_settings
-from mkm_ros.data.acd import load_acd
+from mkm_ros.data.load import load_acd
 from mkm_ros.diagnosis import effects as fx
 from mkm_ros.diagnosis.pipeline import DEFAULT_SUBSTEPS, data_cfc, run_diagnosis
 from mkm_ros.fitting.fit import evaluate, fit

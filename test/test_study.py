@@ -12,7 +12,8 @@ from scipy import stats
 
 from mkm_ros.cli import campaign as campaign_verb, study as study_verb
 from mkm_ros.config import default_config_path
-from mkm_ros.data.acd import load_acd, write_acd_csv
+from mkm_ros.data.acd import write_acd_csv
+from mkm_ros.data.load import load_acd
 from mkm_ros.errors import InputError
 from mkm_ros.fitting.engine import Engine
 from mkm_ros.fitting.fit import fit
@@ -64,7 +65,7 @@ def test_tiny_study_on_dask_matches_in_process_fits(engine):
     assert engine.n_workers == 2
     plan = plan_study(BARRIER, None, (1, 2, 3), TINY_SWEEPS, TINY_BASE)
     assert len(plan.tasks) == 4 * 3
-    result = collect(plan, engine.map(run_fit_task, plan.tasks, progress=False))
+    result = collect(plan, engine.map(run_fit_task, plan.tasks))
     assert not result.failures()
     for setting, st in result.stats.items():
         local = {seed: _in_process(task) for (s, seed), task in zip(plan.runs, plan.tasks)
@@ -103,13 +104,13 @@ def test_failed_task_is_reported_and_retried_once(engine, tmp_path):
 
     task = FitTask(BARRIER, None, (('pso.iterations', 2), ('pso.particles', 3)), 'tiny')
     lines = []
-    [out] = engine.map(flaky, [task], progress=False, report=lines.append)
+    [out] = engine.map(flaky, [task], report=lines.append)
     assert out.ok and out.attempts == 2
     assert out.result['error'] == _in_process(task).error
     assert len(lines) == 1 and 'worker lost its scratch disk' in lines[0] and 'retrying' in lines[0]
 
     lines.clear()
-    outs = engine.map(always_fails, [task, task], progress=False, report=lines.append)
+    outs = engine.map(always_fails, [task, task], report=lines.append)
     assert [o.attempts for o in outs] == [2, 2]
     assert all(o.error == 'RuntimeError: broken tiny' for o in outs)
     assert len(lines) == 4
@@ -119,7 +120,7 @@ def test_input_error_is_not_retried_and_the_rest_complete(engine, tmp_path):
     good = FitTask(BARRIER, None, (('pso.iterations', 2), ('pso.particles', 3)), 'good')
     bad = FitTask(BARRIER, str(tmp_path / 'missing.csv'), good.overrides, 'bad')
     lines = []
-    outs = engine.map(run_fit_task, [bad, good], progress=False, report=lines.append)
+    outs = engine.map(run_fit_task, [bad, good], report=lines.append)
     assert not outs[0].ok and outs[0].attempts == 1 and 'missing.csv' in outs[0].error
     assert outs[1].ok and outs[1].result['error'] == _in_process(good).error
     assert len(lines) == 1 and 'retrying' not in lines[0]

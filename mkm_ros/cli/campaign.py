@@ -10,16 +10,20 @@ from __future__ import annotations
 
 from pathlib import Path
 
-from mkm_ros.cli.common import add_config_arguments, check_output_path, info, overrides_from_args, write_text
+from mkm_ros.cli.common import add_config_arguments, overrides_from_args, progress_bar
 from mkm_ros.config import default_config_path
+from mkm_ros.data.load import input_files
 from mkm_ros.errors import InputError
 from mkm_ros.fitting.engine import Engine
 from mkm_ros.fitting.study import (campaign_table, csv_text, expand_acd, markdown, plan_campaign,
                                    run_fit_task)
+from mkm_ros.reporting.output import Outputs
+from mkm_ros.reporting.progress import info
 
 
 def add_engine_arguments(p) -> None:
-    p.add_argument('--scheduler', metavar='ADDR', help='existing Dask scheduler (tcp://host:port); '
+    p.add_argument('--scheduler', metavar='ADDR', help='existing Dask scheduler '
+                   '(tcp://host:port); '
                    'default: a LocalCluster with one single-threaded worker per core')
     p.add_argument('--workers', type=int, metavar='N', help='LocalCluster workers (default: '
                    'os.cpu_count())')
@@ -37,10 +41,20 @@ def add_arguments(p) -> None:
     add_engine_arguments(p)
 
 
+def run_on_engine(args, label: str, tasks: list, what: str = '') -> list:
+    """Run run_fit_task over tasks on the verb's Dask engine, with a progress bar; the first
+    line says `<n> fits <what> on <workers> Dask worker(s)`."""
+    with Engine(args.scheduler, args.workers) as engine:
+        info(f'{len(tasks)} fits {what}on {engine.n_workers} Dask worker(s)')
+        bar = progress_bar(label, len(tasks), args.quiet)
+        outcomes = engine.map(run_fit_task, tasks, label=label, report=info,
+                              progress=lambda done, total, failed: bar.update(
+                                  done, f'{failed} failed' if failed else ''))
+        bar.close()
+    return outcomes
+
+
 def run(args) -> int:
-    out = Path(args.out)
-    csv_path = check_output_path(out.with_name(out.name + '.csv'))
-    md_path = check_output_path(out.with_name(out.name + '.md'))
     if args.seeds < 1:
         raise InputError(f'--seeds: must be >= 1 (got {args.seeds})')
     overrides = overrides_from_args(args)
@@ -50,15 +64,18 @@ def run(args) -> int:
         seeds = list(range(first, first + args.seeds))
     files = expand_acd(args.acd)
     config = args.config or str(default_config_path())
+    out = Outputs([('--config', config)]
+                  + [('--acd', f) for name in files for f in input_files(name)])
+    stem = Path(args.out)
+    csv_path = out.claim(stem.with_name(stem.name + '.csv'), '--out')
+    md_path = out.claim(stem.with_name(stem.name + '.md'), '--out')
     tasks, keys = plan_campaign(config, files, seeds, overrides)
-    with Engine(args.scheduler, args.workers) as engine:
-        info(f'{len(tasks)} fits of {len(files)} file(s) on {engine.n_workers} Dask worker(s)')
-        outcomes = engine.map(run_fit_task, tasks, label='campaign',
-                              progress=False if args.quiet else None)
+    outcomes = run_on_engine(args, 'campaign', tasks, f'of {len(files)} file(s) ')
     table = campaign_table(keys, outcomes)
     md = markdown(*table)
-    write_text(csv_path, csv_text(*table))
-    write_text(md_path, md)
+    out.add_text(csv_path, csv_text(*table))
+    out.add_text(md_path, md)
+    out.commit()
     print(md, end='')
     failed = sum(not o.ok for o in outcomes)
     info(f'wrote {csv_path} and {md_path}' + (f'; {failed} of {len(tasks)} fits failed'

@@ -1,20 +1,19 @@
-"""Options and helpers shared by the `mkm` verbs: config, crash data, progress, outputs."""
+"""Options and helpers shared by the `mkm` verbs: config, crash data, inputs and outputs."""
 from __future__ import annotations
 
-import json
-import os
-import sys
-import tempfile
-import time
 from pathlib import Path
 
 from mkm_ros.config import Settings, default_config_path, load_settings, parse_value
-from mkm_ros.data.acd import AcdData, load_acd
+from mkm_ros.data.acd import AcdData
+from mkm_ros.data.load import input_files, load_acd
 from mkm_ros.errors import InputError
 from mkm_ros.fitting.problem import FitProblem, build_problem
+from mkm_ros.reporting.output import Outputs
+from mkm_ros.reporting.progress import Progress, info
 
 
 def add_config_arguments(p, acd: bool = True, pso: bool = False) -> None:
+    """--config, --scenario, --set (and --acd; the PSO flags when pso)."""
     p.add_argument('--config', metavar='CFG', help='ROS 2 parameter YAML (default: the barrier '
                    'config of the bundled NHTSA test)')
     p.add_argument('--scenario', choices=('force', 'barrier'), help='override scenario.kind')
@@ -47,91 +46,55 @@ def overrides_from_args(args) -> dict:
     return overrides
 
 
+def config_path_from_args(args) -> Path:
+    """--config, else the packaged barrier config."""
+    return Path(args.config) if getattr(args, 'config', None) else default_config_path()
+
+
 def settings_from_args(args) -> Settings:
-    path = args.config if args.config else default_config_path()
-    return load_settings(path, overrides_from_args(args))
+    """The validated settings of --config, --set and the PSO flags."""
+    return load_settings(config_path_from_args(args), overrides_from_args(args))
+
+
+def acd_path_from_args(args, settings: Settings) -> str | None:
+    """--acd, else the config's acd, else None (the bundled NHTSA test)."""
+    return getattr(args, 'acd', None) or settings['acd'] or None
 
 
 def acd_from_args(args, settings: Settings) -> AcdData:
-    path = getattr(args, 'acd', None) or settings['acd'] or None
-    return load_acd(path)
+    """The crash data the verb works on."""
+    return load_acd(acd_path_from_args(args, settings))
 
 
-def problem_from_args(args) -> FitProblem:
-    settings = settings_from_args(args)
+def outputs_from_args(args, settings: Settings, extra=()) -> Outputs:
+    """An Outputs set protecting the config, every crash-data file and the (label, path)
+    pairs in extra: no output of the verb may replace any of them."""
+    inputs = [('--config', config_path_from_args(args))]
+    inputs += [('--acd', f) for f in input_files(acd_path_from_args(args, settings))]
+    return Outputs(inputs + list(extra))
+
+
+def problem_from_args(args, settings: Settings | None = None) -> FitProblem:
+    """The fit problem of the verb's config and crash data; notes printed as `mkm:` lines."""
+    settings = settings or settings_from_args(args)
     problem = build_problem(settings, acd_from_args(args, settings))
     for note in problem.notes:
         info(note)
     return problem
 
 
-def info(message: str) -> None:
-    print(f'mkm: {message}', file=sys.stderr)
+def progress_bar(label: str, total: int, quiet: bool = False) -> Progress:
+    """A progress bar on stderr (off with --quiet or when stderr is not a terminal)."""
+    return Progress(label, total, enabled=False if quiet else None)
 
 
-class Progress:
-    """One self-overwriting line on stderr: `label [#####.....] 12/80 best 48.7`."""
-
-    def __init__(self, label: str, total: int, enabled: bool | None = None):
-        self.label, self.total = label, total
-        self.enabled = sys.stderr.isatty() if enabled is None else enabled
-        self.start = time.perf_counter()
-        self._last = 0.0
-
-    def update(self, done: int, text: str = '') -> None:
-        now = time.perf_counter()
-        if not self.enabled or (now - self._last < 0.1 and done < self.total):
-            return
-        self._last = now
-        width = 30
-        fill = int(width * done / max(self.total, 1))
-        sys.stderr.write(f'\r{self.label} [{"#" * fill}{"." * (width - fill)}] {done}/{self.total} '
-                         f'{text} {now - self.start:5.1f}s ')
-        sys.stderr.flush()
-
-    def close(self) -> None:
-        if self.enabled:
-            sys.stderr.write('\n')
-
-
-def _atomic_write(path: Path, writer) -> None:
-    path = Path(path)
-    if path.parent and not path.parent.exists():
-        raise InputError(f'{path}: output folder {path.parent} does not exist')
-    fd, tmp = tempfile.mkstemp(dir=path.parent or '.', prefix=f'.{path.name}.', suffix='.tmp')
-    try:
-        with os.fdopen(fd, 'w', newline='') as fh:
-            writer(fh)
-        umask = os.umask(0)
-        os.umask(umask)
-        os.chmod(tmp, 0o666 & ~umask)  # mkstemp makes 0600; outputs are ordinary files
-        os.replace(tmp, path)
-    except BaseException:
-        if os.path.exists(tmp):
-            os.unlink(tmp)
-        raise
-
-
-def write_json(path, data) -> None:
-    """Write JSON atomically: no partial file is left behind on failure."""
-    try:
-        _atomic_write(Path(path), lambda fh: json.dump(data, fh, indent=2, allow_nan=True))
-    except OSError as exc:
-        raise InputError(f'{path}: cannot write ({exc.strerror})') from None
-
-
-def write_text(path, text: str) -> None:
-    try:
-        _atomic_write(Path(path), lambda fh: fh.write(text))
-    except OSError as exc:
-        raise InputError(f'{path}: cannot write ({exc.strerror})') from None
-
-
-def check_output_path(path) -> Path:
-    """Fail before any work when an output cannot be written."""
-    p = Path(path)
-    if not p.parent.exists():
-        raise InputError(f'{p}: output folder {p.parent} does not exist')
-    if not os.access(p.parent, os.W_OK):
-        raise InputError(f'{p}: output folder {p.parent} is not writable')
-    return p
+def plot_stem(out: Outputs, args, json_path: Path | None, default: str) -> Path | None:
+    """STEM of the plots: in --plots DIR (claimed as a folder) or beside --json, named after
+    --json (else default); None when neither option is given."""
+    if getattr(args, 'plots', None):
+        folder = out.claim_folder(args.plots, '--plots')
+    elif json_path is not None:
+        folder = json_path.parent
+    else:
+        return None
+    return folder / (json_path.stem if json_path is not None else default)

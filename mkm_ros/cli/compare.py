@@ -11,14 +11,15 @@ from pathlib import Path
 
 import numpy as np
 
-from mkm_ros.cli.common import acd_from_args, check_output_path, info, settings_from_args, write_json
-from mkm_ros.cli.fit import print_metrics
+from mkm_ros.cli.common import acd_from_args, outputs_from_args, plot_stem, settings_from_args
 from mkm_ros.errors import InputError
 from mkm_ros.fitting.fit import response_metrics
 from mkm_ros.fitting.problem import Target
 from mkm_ros.logging.mcap_io import read_runs
 from mkm_ros.model.simulate import crush_m
-from mkm_ros.plots import response_plots
+from mkm_ros.reporting.plots import response_plot_paths, response_plots
+from mkm_ros.reporting.progress import info
+from mkm_ros.reporting.summary import metrics_lines
 
 SCORED_KINDS = ('final', 'baseline', 'extended')
 
@@ -37,10 +38,14 @@ def add_arguments(p) -> None:
 
 
 def run(args) -> int:
-    out = check_output_path(args.json) if args.json else None
+    settings = settings_from_args(args)
+    out = outputs_from_args(args, settings, [('RUN.mcap', args.mcap)])
+    json_path = out.claim(args.json, '--json') if args.json else None
+    stem = plot_stem(out, args, json_path, 'compare')
+    for path in response_plot_paths(stem) if stem is not None else ():
+        out.claim(path, '--plots', create_folders=True)
     if not Path(args.mcap).is_file():
         raise InputError(f'{args.mcap}: file not found')
-    settings = settings_from_args(args)
     acd = acd_from_args(args, settings)
     runs = [r for r in read_runs(args.mcap)
             if (r.run_id in args.run_ids if args.run_ids else r.kind in SCORED_KINDS)]
@@ -61,19 +66,16 @@ def run(args) -> int:
         label = r.kind if [q.kind for q in runs].count(r.kind) == 1 else f'{r.kind} {r.run_id}'
         print(f'== run {r.run_id} ({r.kind}, {len(r.t_s)} samples'
               f'{"" if r.end and r.end.get("complete", True) else ", incomplete"})')
-        print_metrics(metrics)
+        print('\n'.join(metrics_lines(metrics)))
         results.append({'run_id': r.run_id, 'kind': r.kind, 'parameters': r.parameters,
                         'samples': int(len(r.t_s)), 'complete': bool(r.end and r.end.get('complete', True)),
                         'metrics': metrics})
         curves.append((label, t, accel, deform))
-    plot_dir = Path(args.plots) if args.plots else (out.parent if out else None)
-    if plot_dir is not None:
-        plot_dir.mkdir(parents=True, exist_ok=True)
-        stem = plot_dir / (out.stem if out else 'compare')
-        for f in response_plots(stem, acd.t_s, acd.accel_mps2, acd.deformation_m, curves,
-                                title=f'{Path(args.mcap).name} against {Path(acd.source).name}'):
-            info(f'wrote {f}')
-    if out:
-        write_json(out, {'mcap': str(args.mcap), 'acd': acd.source, 'runs': results})
-        info(f'wrote {out}')
+    if stem is not None:
+        response_plots(stem, acd.t_s, acd.accel_mps2, acd.deformation_m, curves,
+                       title=f'{Path(args.mcap).name} against {Path(acd.source).name}', out=out)
+    if json_path is not None:
+        out.add_json(json_path, {'mcap': str(args.mcap), 'acd': acd.source, 'runs': results})
+    for f in out.commit():
+        info(f'wrote {f}')
     return 0

@@ -10,12 +10,17 @@ by >= 10 without worsening the held-out crush. Prints the verdict; --json writes
 """
 from __future__ import annotations
 
+import tempfile
 from pathlib import Path
 
-from mkm_ros.cli.common import (Progress, add_config_arguments, check_output_path, info,
-                                problem_from_args, write_json)
+from mkm_ros.cli.common import (add_config_arguments, outputs_from_args, problem_from_args,
+                                progress_bar, settings_from_args)
 from mkm_ros.diagnosis.pipeline import DEFAULT_SUBSTEPS, run_diagnosis, summary_lines, write_report
 from mkm_ros.errors import InputError
+from mkm_ros.reporting.progress import info
+
+REPORT_FILES = ('diagnosis.md', 'diagnosis_acceleration.png', 'diagnosis_deformation.png',
+                'diagnosis_residual.png', 'diagnosis_candidates.png')
 
 
 def add_arguments(p) -> None:
@@ -29,16 +34,23 @@ def add_arguments(p) -> None:
     p.add_argument('--quiet', action='store_true', help='no progress bar')
 
 
+def _stage_report(out, result, folder: Path) -> None:
+    """Render the report in a private temporary folder, then stage its files for folder."""
+    with tempfile.TemporaryDirectory(prefix='mkm-report-') as tmp:
+        for f in write_report(result, tmp):
+            out.add_bytes(folder / Path(f).name, Path(f).read_bytes(), '--report')
+
+
 def run(args) -> int:
-    out = check_output_path(args.json) if args.json else None
-    report = Path(args.report) if args.report else None
-    if report is not None and report.exists() and not report.is_dir():
-        raise InputError(f'--report: {report} exists and is not a folder')
-    if report is not None and not report.exists():
-        check_output_path(report)
     if args.substeps < 1:
         raise InputError(f'--substeps: must be >= 1 (got {args.substeps})')
-    problem = problem_from_args(args)
+    settings = settings_from_args(args)
+    out = outputs_from_args(args, settings)
+    json_path = out.claim(args.json, '--json') if args.json else None
+    report = out.claim_folder(args.report, '--report') if args.report else None
+    for name in REPORT_FILES if report is not None else ():
+        out.claim(report / name, '--report', create_folders=True)
+    problem = problem_from_args(args, settings)
     bars = {}
 
     def progress(stage, it, total):
@@ -46,7 +58,7 @@ def run(args) -> int:
             for bar in bars.values():
                 bar.close()
             bars.clear()
-            bars[stage] = Progress(f'{stage:<22}', total, enabled=None if not args.quiet else False)
+            bars[stage] = progress_bar(f'{stage:<22}', total, args.quiet)
         bars[stage].update(it)
 
     result = run_diagnosis(problem, substeps=args.substeps, progress=progress)
@@ -55,10 +67,9 @@ def run(args) -> int:
     for line in summary_lines(result):
         print(line)
     if report is not None:
-        report.mkdir(exist_ok=True)
-        for f in write_report(result, report):
-            info(f'wrote {f}')
-    if out:
-        write_json(out, result.to_json())
-        info(f'wrote {out}')
+        _stage_report(out, result, report)
+    if json_path is not None:
+        out.add_json(json_path, result.to_json())
+    for f in out.commit():
+        info(f'wrote {f}')
     return 0

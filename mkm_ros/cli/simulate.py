@@ -13,9 +13,13 @@ from pathlib import Path
 
 import numpy as np
 
-from mkm_ros.cli.common import add_config_arguments, check_output_path, info, problem_from_args, write_json, write_text
+from mkm_ros.cli.common import (add_config_arguments, outputs_from_args, problem_from_args,
+                                settings_from_args)
 from mkm_ros.errors import InputError
 from mkm_ros.model.chain import PAPER_C_INIT, PAPER_C_OPT, PAPER_K_INIT, PAPER_K_OPT
+from mkm_ros.reporting.progress import info
+
+PAPER_TABLES = ('table1', 'table2')
 
 
 def add_arguments(p) -> None:
@@ -29,7 +33,7 @@ def add_arguments(p) -> None:
 
 def _parameters(src: str, problem) -> np.ndarray:
     """Parameter vector from a named paper table or a fit JSON ({"parameters": {...}})."""
-    if src in ('table1', 'table2'):
+    if src in PAPER_TABLES:
         if problem.chain.n_elements != len(PAPER_K_INIT):
             raise InputError(f'--parameters {src}: the paper tables are for 7 masses')
         k, c = (PAPER_K_INIT, PAPER_C_INIT) if src == 'table1' else (PAPER_K_OPT, PAPER_C_OPT)
@@ -45,8 +49,12 @@ def _parameters(src: str, problem) -> np.ndarray:
 
 
 def run(args) -> int:
-    out = check_output_path(args.csv)
-    problem = problem_from_args(args)
+    settings = settings_from_args(args)
+    read = [] if args.parameters in (None, *PAPER_TABLES) else [('--parameters', args.parameters)]
+    out = outputs_from_args(args, settings, read)
+    csv_path = out.claim(args.csv, '--csv')
+    json_path = out.claim(args.json, '--json') if args.json else None
+    problem = problem_from_args(args, settings)
     x = problem.x_init
     if args.parameters:
         x = _parameters(args.parameters, problem)
@@ -66,18 +74,22 @@ def run(args) -> int:
     cols.append('deformation_m')
     data.append(sim.deformation_m[0])
     buf = io.StringIO()
-    buf.write('# mkm simulate: ' + ', '.join(f'{k}={v:.6g}' for k, v in problem.parameters(x).items()) + '\n')
+    buf.write('# mkm simulate: ' + ', '.join(f'{k}={v:.6g}'
+                                             for k, v in problem.parameters(x).items()) + '\n')
     buf.write(f'# scenario: {problem.scenario.kind}, masses_kg: '
               + ' '.join(f'{m:.6g}' for m in problem.chain.masses_kg) + '\n')
     buf.write(','.join(cols) + '\n')
     np.savetxt(buf, np.column_stack(data), delimiter=',', fmt='%.9g')
-    write_text(out, buf.getvalue())
+    out.add_text(csv_path, buf.getvalue())
     peak = float(np.abs(sim.body_accel_mps2[0]).max())
-    info(f'wrote {out} ({sim.t_s.size} samples); peak body acceleration {peak:.2f} m/s², '
+    if json_path is not None:
+        out.add_json(json_path, {'parameters': problem.parameters(x),
+                                 'scenario': problem.scenario.kind, 'peak_body_accel_mps2': peak,
+                                 'max_deformation_m': float(sim.deformation_m[0].max()),
+                                 'peak_front_accel_mps2': float(np.abs(sim.a[0, :, -1]).max())})
+    out.commit()
+    info(f'wrote {csv_path} ({sim.t_s.size} samples); peak body acceleration {peak:.2f} m/s², '
          f'largest deformation {sim.deformation_m[0].max():.3f} m')
-    if args.json:
-        write_json(args.json, {'parameters': problem.parameters(x), 'scenario': problem.scenario.kind,
-                               'peak_body_accel_mps2': peak,
-                               'max_deformation_m': float(sim.deformation_m[0].max()),
-                               'peak_front_accel_mps2': float(np.abs(sim.a[0, :, -1]).max())})
+    if json_path is not None:
+        info(f'wrote {json_path}')
     return 0

@@ -14,14 +14,15 @@ from __future__ import annotations
 import argparse
 from pathlib import Path
 
-from mkm_ros.cli.campaign import add_engine_arguments
+from mkm_ros.cli.campaign import add_engine_arguments, run_on_engine
 from mkm_ros.cli.common import overrides_from_args
-from mkm_ros.cli.common import check_output_path, info
 from mkm_ros.config import default_config_path
+from mkm_ros.data.load import input_files
 from mkm_ros.errors import InputError
-from mkm_ros.fitting.engine import Engine
-from mkm_ros.fitting.study import (PAPER_BASE, PAPER_SWEEPS, Setting, Sweep, collect, plan_study,
-                                   report, run_fit_task, write_study)
+from mkm_ros.fitting.study import (PAPER_BASE, PAPER_SWEEPS, FitTask, Setting, Sweep, collect,
+                                   plan_study, report, study_files, write_study)
+from mkm_ros.reporting.output import Outputs
+from mkm_ros.reporting.progress import info
 
 SCENARIO_CONFIGS = ('paper_myvi.yaml', 'barrier_nhtsa.yaml')
 
@@ -78,25 +79,36 @@ def run(args) -> int:
               Sweep('iw', 'inertia', args.iw))
     configs = ([args.config] if args.config
                else [str(default_config_path(name)) for name in SCENARIO_CONFIGS])
-    out = Path(args.out)
-    check_output_path(out / 'study.md' if out.is_dir() else out)
+    folder = Path(args.out)
     seeds = range(args.first_seed, args.first_seed + args.seeds)
     overrides = overrides_from_args(args)
     plans = [plan_study(cfg, args.acd, seeds, sweeps, base, overrides) for cfg in configs]
     if len({p.scenario for p in plans}) != len(plans):
         raise InputError('--config: two scenarios with one name')
+    out = _outputs(plans, folder)
     tasks = [t for plan in plans for t in plan.tasks]
-    with Engine(args.scheduler, args.workers) as engine:
-        info(f'{len(tasks)} fits ({len(plans)} scenario(s) x {len(plans[0].settings)} settings x '
-             f'{args.seeds} seeds) on {engine.n_workers} Dask worker(s)')
-        outcomes = engine.map(run_fit_task, tasks, label='study',
-                              progress=False if args.quiet else None)
-    failed, start = 0, 0
+    outcomes = run_on_engine(args, 'study', tasks, f'({len(plans)} scenario(s) x '
+                             f'{len(plans[0].settings)} settings x {args.seeds} seeds) ')
+    failed, start, counts = 0, 0, []
     for plan in plans:
         result = collect(plan, outcomes[start:start + len(plan.tasks)])
         start += len(plan.tasks)
         failed += len(result.failures())
-        files = write_study(result, out / plan.scenario)
+        counts.append(len(write_study(result, folder / plan.scenario, out)))
         print(report(result))
-        info(f'wrote {len(files)} files to {out / plan.scenario}')
+    out.commit()
+    for plan, n in zip(plans, counts):
+        info(f'wrote {n} files to {folder / plan.scenario}')
     return 1 if failed else 0
+
+
+def _outputs(plans, folder: Path) -> Outputs:
+    """The study's output files, claimed against every config and crash-data file."""
+    out = Outputs()
+    for plan in plans:
+        acd = plan.acd or FitTask(plan.config, None, plan.overrides).settings()['acd'] or None
+        out.protect([('--config', plan.config)] + [('--acd', f) for f in input_files(acd)])
+    for plan in plans:
+        for name in study_files(plan.sweeps):
+            out.claim(folder / plan.scenario / name, '--out', create_folders=True)
+    return out

@@ -265,26 +265,3 @@ def write_acd_csv(path, acd: AcdData) -> None:
     except BaseException:
         Path(tmp).unlink(missing_ok=True)
         raise
-
-
-def bundled_acd_path() -> Path:
-    """Path of the bundled NHTSA test 10146 EV5 header (channel files next to it)."""
-    return Path(__file__).resolve().parent / 'nhtsa_v10146' / 'v10146.EV5'
-
-
-def load_acd(path=None) -> AcdData:
-    """Load a crash pulse: None -> bundled NHTSA 10146; a .csv -> ACD CSV; a .EV5 file or a
-    folder holding one -> NHTSA EV5 (see mkm_ros.data.ev5.ev5_to_acd)."""
-    from mkm_ros.data import ev5  # here, not at the top: ev5 imports this module
-
-    if path is None:
-        return ev5.ev5_to_acd(ev5.read_ev5(bundled_acd_path()))
-    path = Path(path)
-    if path.suffix.lower() == '.csv':
-        return read_acd_csv(path)
-    if path.is_dir() or path.suffix.lower() == '.ev5':
-        return ev5.ev5_to_acd(ev5.read_ev5(path))
-    if not path.exists():
-        raise InputError(f'{path}: file not found')
-    raise InputError(f'{path}: unknown crash-data format (expected a .csv file, a .EV5 file '
-                     'or a folder holding one)')

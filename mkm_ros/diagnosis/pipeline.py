@@ -866,7 +866,7 @@ def _candidate_plot(path: Path, result: DiagnosisResult) -> str:
 
 def write_report(result: DiagnosisResult, folder) -> list[str]:
     """diagnosis.md and its PNG plots in ``folder`` (which must exist); returns the paths."""
-    from mkm_ros.plots import response_plots
+    from mkm_ros.reporting.plots import response_plots
 
     folder = Path(folder)
     if not folder.is_dir():

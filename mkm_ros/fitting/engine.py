@@ -2,10 +2,10 @@
 existing cluster given by its scheduler address.
 
 Tasks are small picklable inputs (e.g. ``study.FitTask``); the function runs on a worker and
-returns a small dict. Results stream back as they finish (``distributed.as_completed``) with a
-progress bar. A task that raises is reported and resubmitted once; an ``InputError`` (bad input,
-the same on every try) is reported without a retry. Either way the rest of the campaign
-completes and the failure is kept in that task's ``TaskOutcome``.
+returns a small dict. Results stream back as they finish (``distributed.as_completed``) to a
+progress callback the front supplies. A task that raises is reported and resubmitted once; an
+``InputError`` (bad input, the same on every try) is reported without a retry. Either way the
+rest of the campaign completes and the failure is kept in that task's ``TaskOutcome``.
 
 Workers of an external cluster must be able to import ``mkm_ros`` and read the task's files.
 """
@@ -19,7 +19,6 @@ from typing import Any, Callable, Sequence
 import dask
 from distributed import Client, LocalCluster, as_completed
 
-from mkm_ros.cli.common import Progress, info
 from mkm_ros.errors import InputError
 
 
@@ -96,18 +95,18 @@ class Engine:
         self.close()
 
     def map(self, func: Callable[[Any], Any], tasks: Sequence[Any], *, label: str = 'fits',
-            progress: bool | None = None, retries: int = 1,
-            report: Callable[[str], None] = info,
+            progress: Callable[[int, int, int], None] | None = None, retries: int = 1,
+            report: Callable[[str], None] | None = None,
             on_result: Callable[[TaskOutcome], None] | None = None) -> list[TaskOutcome]:
         """Run func(task) for every task on the cluster; outcomes in task order.
 
-        progress: show the bar (None = when stderr is a terminal). retries: resubmissions of a
+        progress(done, total, failed) is called as tasks finish. retries: resubmissions of a
         task that raised something other than InputError. report(line) is told of every
-        failure; on_result(outcome) of every finished task, as it finishes.
+        failure (named by label and task); on_result(outcome) of every finished task.
         """
         tasks = list(tasks)
         outcomes = [TaskOutcome(i, t) for i, t in enumerate(tasks)]
-        bar = Progress(label, len(tasks), enabled=progress)
+        report = report or (lambda line: None)
         futures = {}  # key -> task index
         submitted = []
         for i, task in enumerate(tasks):
@@ -139,10 +138,10 @@ class Engine:
                 failed += 1
             fut.release()
             done += 1
-            bar.update(done, f'{failed} failed' if failed else '')
+            if progress is not None:
+                progress(done, len(tasks), failed)
             if on_result is not None:
                 on_result(out)
-        bar.close()
         return outcomes
 
 

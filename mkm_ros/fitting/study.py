@@ -21,7 +21,7 @@ import numpy as np
 from scipy import stats
 
 from mkm_ros.config import Settings, load_settings
-from mkm_ros.data.acd import load_acd
+from mkm_ros.data.load import load_acd
 from mkm_ros.errors import InputError
 from mkm_ros.fitting.fit import fit
 from mkm_ros.fitting.problem import FitProblem, build_problem
@@ -577,17 +577,25 @@ def report(result: StudyResult) -> str:
     return '\n'.join(parts)
 
 
-def write_study(result: StudyResult, out_dir) -> list[Path]:
-    """Markdown report, CSV tables and PNG plots of one scenario into out_dir (created)."""
-    from mkm_ros.plots import convergence_plot, response_plots  # matplotlib only when plotting
+def study_files(sweeps: Sequence[Sweep]) -> list[str]:
+    """The names write_study stages in a scenario's folder."""
+    names = ['study.md'] + [f'sweep_{sw.name}.csv' for sw in sweeps]
+    names += ['comparisons.csv', 'peaks.csv', 'runs.csv', 'on_bound.csv']
+    return names + [f'sweep_{sw.name}_{kind}.png' for sw in sweeps
+                    for kind in ('acceleration', 'deformation', 'convergence')]
 
-    out = Path(out_dir)
-    out.mkdir(parents=True, exist_ok=True)
+
+def write_study(result: StudyResult, out_dir, out) -> list[Path]:
+    """Stage the Markdown report, CSV tables and PNG plots of one scenario for out_dir in
+    out (a mkm_ros.reporting.output.Outputs; the caller commits). Returns the staged paths."""
+    from mkm_ros.reporting.plots import convergence_figure, response_figures
+
+    folder = Path(out_dir)
     files = []
 
     def put(name, text):
-        (out / name).write_text(text, encoding='utf-8')
-        files.append(out / name)
+        out.add_text(folder / name, text)
+        files.append(folder / name)
 
     put('study.md', report(result))
     for sweep in result.plan.sweeps:
@@ -613,11 +621,13 @@ def write_study(result: StudyResult, out_dir) -> list[Path]:
             bands[label] = (h.min(axis=0), h.max(axis=0))
         if not curves:
             continue
-        files += [Path(f) for f in response_plots(
-            out / f'sweep_{sweep.name}', acd.t_s, acd.accel_mps2, acd.deformation_m, curves,
-            title=f'{result.plan.scenario}: best run per {sweep.name}')]
-        files.append(Path(convergence_plot(out / f'sweep_{sweep.name}_convergence.png', means,
-                                           band=bands)))
+        figs = response_figures(acd.t_s, acd.accel_mps2, acd.deformation_m, curves,
+                                title=f'{result.plan.scenario}: best run per {sweep.name}')
+        figs['convergence'] = convergence_figure(means, band=bands)
+        for kind, fig in figs.items():
+            path = folder / f'sweep_{sweep.name}_{kind}.png'
+            out.add_figure(path, fig)
+            files.append(path)
     return files
 
 

@@ -35,7 +35,7 @@ import yaml
 import mkm_ros
 from mkm_ros.cli.common import overrides_from_args
 from mkm_ros.config import default_config_path, load_settings
-from mkm_ros.data.acd import load_acd
+from mkm_ros.data.load import load_acd
 from mkm_ros.errors import InputError
 from mkm_ros.fitting.problem import build_problem
 
@@ -187,7 +187,7 @@ def plot_results(out: Path, problem, result: dict, mcap: Path | None) -> list[st
     """Final run from the recording (else the core) against the ACD, and the convergence."""
     import numpy as np
 
-    from mkm_ros.plots import convergence_plot, response_plots
+    from mkm_ros.reporting.plots import convergence_plot, response_plots
     curves = []
     if mcap is not None:
         from mkm_ros.logging.mcap_io import read_runs

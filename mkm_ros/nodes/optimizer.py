@@ -55,10 +55,8 @@ from rclpy.qos import QoSProfile, ReliabilityPolicy
 from std_msgs.msg import Float64, String
 from std_srvs.srv import Trigger
 
-from mkm_ros.cli.common import check_output_path, write_json
-from mkm_ros.cli.fit import print_summary
 from mkm_ros.config import SCHEMA, load_settings
-from mkm_ros.data.acd import load_acd
+from mkm_ros.data.load import load_acd
 from mkm_ros.diagnosis import effects as fx
 from mkm_ros.diagnosis.pipeline import (DEFAULT_SUBSTEPS, DiagnosisResult, data_cfc,
                                         run_diagnosis, summary_lines, write_report)
@@ -68,6 +66,8 @@ from mkm_ros.fitting.problem import build_problem, score
 from mkm_ros.fitting.pso import Swarm
 from mkm_ros.nodes import interface as api
 from mkm_ros.nodes.simulator import schema_names
+from mkm_ros.reporting.output import check_output, write_json
+from mkm_ros.reporting.summary import fit_summary_lines
 
 PROBE_PERIOD_S = 0.5   # how often a silent simulator is asked whether it is back
 RESULT_GRACE_S = 0.3   # time RESULT has to reach subscribers before the node exits
@@ -224,7 +224,7 @@ class Optimizer(Node):
         if self.diagnosis_substeps < 1:
             raise InputError(f'diagnosis_substeps: must be >= 1 (got {self.diagnosis_substeps})')
         if self.diagnosis_json:
-            check_output_path(self.diagnosis_json)
+            check_output(self.diagnosis_json)
         if self.diagnosis_report:
             folder = Path(self.diagnosis_report)
             try:
@@ -619,7 +619,7 @@ def main(args=None):
                 if node.diagnose and node.diagnosis_json:
                     write_json(node.diagnosis_json, body['diagnosis'])
                 node.publish_result(body)
-                print_summary(node.problem, result)
+                print('\n'.join(fit_summary_lines(node.problem, result)))
                 for path in (node.result_json, node.diagnose and node.diagnosis_json):
                     if path:
                         log.info(f'wrote {path}')

@@ -1,0 +1,1 @@
+"""Reporting: progress lines, text summaries, plots and the one path every output file takes."""
