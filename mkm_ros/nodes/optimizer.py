@@ -56,7 +56,7 @@ from std_msgs.msg import Float64, String
 from std_srvs.srv import Trigger
 
 from mkm_ros.config import SCHEMA, load_settings
-from mkm_ros.data.load import load_acd
+from mkm_ros.data.load import input_files, load_acd
 from mkm_ros.diagnosis import effects as fx
 from mkm_ros.diagnosis.pipeline import (DEFAULT_SUBSTEPS, DiagnosisResult, data_cfc,
                                         run_diagnosis, summary_lines, write_report)
@@ -195,6 +195,9 @@ class Optimizer(Node):
                                           '(empty = no report)')
         if not self.sim_names or any(not n.strip('/') for n in self.sim_names):
             raise InputError(f'simulators: need one or more node names (got {self.sim_names})')
+        self.inputs = [('acd', f) for f in input_files(values['acd'] or None)]
+        if self.result_json:
+            check_output(self.result_json, self.inputs, 'result_json')
         self._check_diagnosis_outputs()
         self.settings = load_settings(None, values)
         self.problem = build_problem(self.settings, load_acd(values['acd'] or None))
@@ -224,7 +227,7 @@ class Optimizer(Node):
         if self.diagnosis_substeps < 1:
             raise InputError(f'diagnosis_substeps: must be >= 1 (got {self.diagnosis_substeps})')
         if self.diagnosis_json:
-            check_output(self.diagnosis_json)
+            check_output(self.diagnosis_json, self.inputs, 'diagnosis_json')
         if self.diagnosis_report:
             folder = Path(self.diagnosis_report)
             try:
@@ -615,9 +618,10 @@ def main(args=None):
                 if node.diagnose:
                     _, body['diagnosis'] = node.diagnosis(result)
                 if node.result_json:
-                    write_json(node.result_json, body)
+                    write_json(node.result_json, body, node.inputs, 'result_json')
                 if node.diagnose and node.diagnosis_json:
-                    write_json(node.diagnosis_json, body['diagnosis'])
+                    write_json(node.diagnosis_json, body['diagnosis'], node.inputs,
+                               'diagnosis_json')
                 node.publish_result(body)
                 print('\n'.join(fit_summary_lines(node.problem, result)))
                 for path in (node.result_json, node.diagnose and node.diagnosis_json):
