@@ -55,8 +55,23 @@ SCHEMA: dict[str, Param] = {
     'scenario.substeps': Param(1, 'internal steps per output step', '', 1, 1000),
     'objective.window_end_s': Param(0.0, 'end of the ACD window scored; 0 = end of data/duration',
                                     's', 0.0, 10.0),
-    'objective.deformation_weight': Param(0.0, 'weight of the deformation RMSE term (scaled to '
-                                          'm/s² by peak accel / peak crush of the data)', '', 0.0, 100.0),
+    'objective.deformation_weight': Param(0.0, 'weight of the deformation (crush) in the objective, '
+                                          'normalised like every signal', '', 0.0, 100.0),
+    'objective.weights.body_accel': Param(1.0, 'weight of the body acceleration (m1); the error '
+                                          'is expressed in it', '', 1.0e-6, 100.0),
+    'objective.weights.barrier_force': Param(0.0, 'weight of the barrier force (barrier scenario: '
+                                             'the force on the front mass)', '', 0.0, 100.0),
+    'objective.weights.engine_accel': Param(0.0, 'weight of the engine acceleration (the engine '
+                                            'mass, mkm7 m4)', '', 0.0, 100.0),
+    'model.engine_mass': Param(0, 'engine mass number for the engine acceleration (1 = m1); '
+                               '0 = the preset (mkm7 m4, two_mass m2)', '', 0, 1000,
+                               read_only=True),
+    'polish.method': Param('lsq', "after the PSO: 'lsq' bounded least squares from the best "
+                           "particles, 'none' the PSO result as is (the paper)",
+                           choices=('lsq', 'none')),
+    'polish.starts': Param(4, 'polish starts: the swarm best and other good distinct particles',
+                           '', 1, 1000),
+    'polish.max_iterations': Param(60, 'residual evaluations per polish start', '', 1, 100000),
     'bounds.k_min': Param([1.0e4], 'lower bound of k1..kE (one value = all)', 'N/m', 0.0),
     'bounds.k_max': Param([1.0e8], 'upper bound of k1..kE (one value = all)', 'N/m', 0.0),
     'bounds.c_min': Param([1.0e2], 'lower bound of c1..cE (one value = all)', 'N·s/m', 0.0),

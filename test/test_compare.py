@@ -2,6 +2,7 @@
 import json
 
 import numpy as np
+import pytest
 from rclpy.serialization import serialize_message
 from sensor_msgs.msg import JointState
 from std_msgs.msg import String
@@ -52,8 +53,11 @@ def test_compare_reports_the_recorded_runs_like_fit(tmp_path, capsys):
     assert [r['kind'] for r in res['runs']] == ['baseline', 'extended']  # evaluations skipped
     for rec, x in zip(res['runs'], (before, after)):
         ref = evaluate(problem, problem.simulate(x))
-        assert rec['metrics']['error'] == ref['error']
-        assert rec['metrics']['iso18571'] == ref['iso18571']
+        # the recording's float time stamps and the model filter differ in the last bits only
+        assert rec['metrics']['error'] == pytest.approx(ref['error'], rel=1e-12)
+        for score in ('corridor', 'phase', 'magnitude', 'slope', 'overall'):
+            assert rec['metrics']['iso18571'][score] == pytest.approx(ref['iso18571'][score],
+                                                                      rel=1e-12)
         assert rec['samples'] == problem.scenario.n_samples
     assert (tmp_path / 'cmp_acceleration.png').exists()
 

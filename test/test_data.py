@@ -7,8 +7,9 @@ import numpy as np
 import pytest
 
 from mkm_ros.data.acd import AcdData, read_acd_csv, write_acd_csv
+from mkm_ros.data.ev5 import body_channels, ev5_to_acd, read_ev5
+from mkm_ros.data.ev5_signals import DataWarning
 from mkm_ros.data.load import bundled_acd_path, load_acd
-from mkm_ros.data.ev5 import barrier_force, body_channels, ev5_to_acd, read_ev5
 from mkm_ros.errors import InputError
 from mkm_ros.signals.cfc import cfc_filter, integrate_pulse, remove_bias
 from mkm_ros.units import G0
@@ -43,7 +44,7 @@ def test_ev5_header_and_channel_table(path):
     assert ch.path == path.with_suffix('.093')
     fx = test.channel(107)
     assert (fx.vehicle, fx.sensor, fx.unit, fx.description) == (0, 'LC', 'NWT', 'BARRIER K-01 Fx')
-    assert fx.exists == (path == SHARED)  # the bundled copy keeps only the vehicle channels
+    assert fx.exists  # the bundled copy keeps the vehicle channels and the barrier Fx cells
     assert [c.curve for c in body_channels(test)] == [93, 94, 99, 100]
 
 
@@ -99,30 +100,73 @@ def test_bundled_load_is_fast_and_same_via_folder():
     assert np.array_equal(acd.accel_mps2, via_folder.accel_mps2)
 
 
-@needs_shared
-def test_barrier_force_matches_vehicle_momentum():
-    test = read_ev5(SHARED)
-    barrier = barrier_force(test)
-    assert len(barrier.curves) == 174
-    peak = np.argmin(barrier.force_n)  # compressive = pushes the car back = negative
-    assert -barrier.force_n[peak] == pytest.approx(678e3, rel=0.02)
-    assert barrier.t_s[peak] == pytest.approx(0.035, abs=0.003)
-    acd = ev5_to_acd(test)
-    after = barrier.t_s >= 0
-    impulse = np.trapezoid(barrier.force_n[after], barrier.t_s[after])
+def test_barrier_force_matches_vehicle_momentum(bundled_acd):
+    acd = bundled_acd
+    force = acd.barrier_force_N
+    assert acd.metadata['barrier_channels'] == '174' and acd.metadata['barrier_force_cfc'] == '60'
+    peak = np.argmin(force)  # compressive = pushes the car back = negative
+    assert -force[peak] == pytest.approx(678e3, rel=0.02)
+    assert acd.t_s[peak] == pytest.approx(0.035, abs=0.003)
+    after = acd.t_s >= 0
+    impulse = np.trapezoid(force[after], acd.t_s[after])
     v, _ = integrate_pulse(acd.t_s, acd.accel_mps2, acd.impact_speed_mps)
     momentum_change = acd.test_mass_kg * (v[-1] - acd.impact_speed_mps)
     assert impulse == pytest.approx(momentum_change, rel=0.10)
     assert impulse == pytest.approx(-32e3, rel=0.05)
+    [summed] = [ch for ch in acd.channels if ch.kind == 'barrier_force']
+    assert len(summed.channels) == 174 and summed.unit == 'N' and summed.cfc == 60
+    assert summed.channels[:2] == (107, 110)
 
 
-def test_barrier_force_absent_or_partial(tmp_path):
-    assert barrier_force(read_ev5(BUNDLED)) is None  # no load-cell files bundled
-    if SHARED.is_file():
-        for p in [SHARED] + [SHARED.with_suffix(f'.{c}') for c in ('107', '110', '093')]:
-            shutil.copy(p, tmp_path)
-        with pytest.raises(InputError, match=r'172 of 174 barrier Fx channel files are missing'):
-            barrier_force(read_ev5(tmp_path / SHARED.name))
+def test_every_body_and_engine_channel_with_its_description(bundled_acd):
+    acd = bundled_acd
+    body = acd.body_channels()
+    assert [(c.channels, c.status, c.location) for c in body] == [
+        ((93,), 'P', 'FLLR'), ((94,), 'P', 'FLRR'), ((99,), 'R', 'FLLR'), ((100,), 'R', 'FLRR')]
+    assert all(c.unit == 'm/s²' and c.cfc == 60 and c.valid.all() for c in body)
+    assert np.allclose((body[0].values + body[1].values) / 2, acd.accel_mps2)
+    # SOURCE.md: 093 vs 099 (co-located) differ by 9.1 m/s² RMS over 0-0.3 s, 094 vs 100 by 3.9
+    after = acd.t_s >= 0
+    rms = [np.sqrt(np.mean((a.values[after] - b.values[after]) ** 2))
+           for a, b in ((body[0], body[2]), (body[1], body[3]))]
+    assert rms == pytest.approx([9.1, 3.9], abs=0.3)
+    top, bottom = [c for c in acd.channels if c.kind == 'engine_accel']
+    assert top.description == 'TOP OF ENGINE X' and top.valid.all()
+    assert bottom.channels == (96,) and 'No valid data after 67ms' in bottom.description
+    last = acd.t_s[bottom.valid][-1]
+    assert last == pytest.approx(0.0669)  # the invalid tail is NaN, not zeros or garbage
+    assert np.isnan(acd.engine_accel_mps2[acd.t_s > last]).all()
+    assert np.allclose(acd.engine_accel_mps2[bottom.valid],
+                       (top.values + bottom.values)[bottom.valid] / 2)
+    assert acd.metadata['engine_channels'] == '095,096'
+
+
+def _copy_test(tmp_path, curves):
+    for p in [BUNDLED] + [BUNDLED.with_suffix(f'.{c:03d}') for c in curves]:
+        shutil.copy(p, tmp_path)
+    return tmp_path / BUNDLED.name
+
+
+def test_barrier_force_partial_or_other_unit_is_warned_and_left_out(tmp_path):
+    folder = tmp_path / 'partial'
+    folder.mkdir()
+    path = _copy_test(folder, [93, 94, 107, 110])
+    with pytest.warns(DataWarning, match=r'172 of 174 barrier Fx channel files are missing '
+                                         r'\(curves 113, 116, 119, 122, 125 and 167 more\)'):
+        acd = load_acd(path)
+    assert acd.barrier_force_N is None and 'barrier_force_cfc' not in acd.metadata
+    assert not [c for c in acd.channels if c.kind == 'barrier_force']
+    other = tmp_path / 'unit'
+    other.mkdir()
+    fx = [ch.curve for ch in read_ev5(BUNDLED).channels if ch.description.endswith('Fx')]
+    path = _copy_test(other, [93, 94] + fx)
+    text = path.read_text(encoding='latin-1').replace('|NWT|2800|MFG: FTSS MODEL: IF-988 SN: '
+                                                      'DH2882Fx', '|KN|2800|MFG: FTSS MODEL: '
+                                                      'IF-988 SN: DH2882Fx')
+    path.write_text(text, encoding='latin-1')
+    with pytest.warns(DataWarning, match=r"1 barrier Fx channels are not in newtons \(curves "
+                                         r"110: unit 'KN'\): no barrier force used"):
+        assert load_acd(path).barrier_force_N is None
 
 
 # --- ACD CSV -------------------------------------------------------------------------------

@@ -11,6 +11,11 @@ CSV format (comma separated, UTF-8):
 t = 0 at first contact, strictly increasing; pre-trigger rows (t < 0) are allowed. Acceleration
 is the vehicle body's longitudinal one with SAE sign (negative while decelerating); accel_g is
 converted with mkm_ros.units.G0. Deformation (crush) is positive.
+Optional signal columns: barrier_force_N (the barrier's force on the car, SAE X of the car:
+NEGATIVE while it pushes the car rearwards; a positive peak is a sign error) and
+engine_accel_mps2 (engine longitudinal acceleration, SAE sign). In these two columns 'nan'
+marks samples without valid data (a channel that stopped early). Optional metadata:
+accel_cfc, barrier_force_cfc, engine_accel_cfc (CFC class each channel was filtered with).
 """
 import dataclasses
 import os
@@ -20,12 +25,15 @@ from pathlib import Path
 
 import numpy as np
 
+from mkm_ros.data.signal import Signal
 from mkm_ros.errors import InputError
 from mkm_ros.units import G0
 
 MIN_CONTACT_SAMPLES = 50
 TIME, ACCEL_MPS2, ACCEL_G, DEFORMATION = 'time_s', 'accel_mps2', 'accel_g', 'deformation_m'
-KNOWN_COLUMNS = (TIME, ACCEL_MPS2, ACCEL_G, DEFORMATION)
+BARRIER_FORCE, ENGINE_ACCEL = 'barrier_force_N', 'engine_accel_mps2'
+SIGNAL_COLUMNS = (BARRIER_FORCE, ENGINE_ACCEL)  # optional; 'nan' = no valid data there
+KNOWN_COLUMNS = (TIME, ACCEL_MPS2, ACCEL_G, DEFORMATION) + SIGNAL_COLUMNS
 SPEED_KEY, MASS_KEY = 'impact_speed_mps', 'test_mass_kg'
 
 
@@ -37,6 +45,11 @@ class AcdData:
     negative while decelerating), deformation_m [m] crush (positive) or None, impact_speed_mps
     [m/s] (> 0), test_mass_kg [kg] or None, metadata (strings, as read), source (file path or a
     description, used to name the data in error messages).
+    Optional signals on the same grid (NaN where the channel has no valid data):
+    barrier_force_N [N] the barrier's force on the car (SAE X of the car: negative while it
+    pushes the car rearwards), engine_accel_mps2 [m/s²] (SAE sign). channels: the individual
+    channels behind them (``Signal``: every body accelerometer, primary and redundant, the
+    engine accelerometers, the barrier sum), when the reader has them.
     """
     t_s: np.ndarray
     accel_mps2: np.ndarray
@@ -45,18 +58,27 @@ class AcdData:
     test_mass_kg: float | None = None
     metadata: dict[str, str] = field(default_factory=dict)
     source: str = '<acd>'
+    barrier_force_N: np.ndarray | None = None
+    engine_accel_mps2: np.ndarray | None = None
+    channels: tuple[Signal, ...] = ()
 
     def __post_init__(self):
         self.t_s = np.asarray(self.t_s, dtype=float)
         self.accel_mps2 = np.asarray(self.accel_mps2, dtype=float)
-        if self.deformation_m is not None:
-            self.deformation_m = np.asarray(self.deformation_m, dtype=float)
         shapes = {self.t_s.shape, self.accel_mps2.shape}
-        if self.deformation_m is not None:
-            shapes.add(self.deformation_m.shape)
+        for name in ('deformation_m', 'barrier_force_N', 'engine_accel_mps2'):
+            if getattr(self, name) is not None:
+                setattr(self, name, np.asarray(getattr(self, name), dtype=float))
+                shapes.add(getattr(self, name).shape)
+        shapes.update(ch.values.shape for ch in self.channels)
         if len(shapes) != 1 or self.t_s.ndim != 1:
-            raise InputError(f'{self.source}: time, accel and deformation must be 1-D arrays of '
-                             f'one length, got shapes {sorted(shapes)}')
+            raise InputError(f'{self.source}: time, accel, deformation and the other signals '
+                             f'must be 1-D arrays of one length, got shapes {sorted(shapes)}')
+        self.channels = tuple(self.channels)
+
+    def body_channels(self) -> list[Signal]:
+        """The individual body accelerometers (primary and redundant) behind accel_mps2."""
+        return [ch for ch in self.channels if ch.kind == 'body_accel']
 
     @property
     def dt_s(self) -> float:
@@ -64,10 +86,13 @@ class AcdData:
         return float(np.median(np.diff(self.t_s)))
 
     def _select(self, keep: np.ndarray) -> 'AcdData':
+        def part(values):
+            return None if values is None else values[keep]
         return dataclasses.replace(
             self, t_s=self.t_s[keep], accel_mps2=self.accel_mps2[keep],
-            deformation_m=None if self.deformation_m is None else self.deformation_m[keep],
-            metadata=dict(self.metadata))
+            deformation_m=part(self.deformation_m), barrier_force_N=part(self.barrier_force_N),
+            engine_accel_mps2=part(self.engine_accel_mps2),
+            channels=tuple(ch.select(keep) for ch in self.channels), metadata=dict(self.metadata))
 
     def window(self, t_end_s: float) -> 'AcdData':
         """The samples with t <= t_end_s [s] (pre-trigger samples kept)."""
@@ -105,7 +130,27 @@ class AcdData:
             if -d.min() > d.max():
                 raise InputError(f'{name}: {DEFORMATION} is mostly negative (largest value '
                                  f'{d.max():.3g} m, smallest {d.min():.3g} m); crush is positive')
+        self._validate_signals()
         return self
+
+    def _validate_signals(self) -> None:
+        """Optional signals: NaN marks no valid data, inf is an error; the barrier force must
+        push the car rearwards (negative peak in SAE X of the car)."""
+        for label, values in ((BARRIER_FORCE, self.barrier_force_N),
+                              (ENGINE_ACCEL, self.engine_accel_mps2)):
+            if values is None:
+                continue
+            if np.isinf(values).any():
+                bad = int(np.flatnonzero(np.isinf(values))[0])
+                raise InputError(f'{self.source}: {label} sample {bad} is {values[bad]} '
+                                 '(not finite)')
+        force = self.barrier_force_N
+        if force is not None and np.isfinite(force).any():
+            peak = force[np.nanargmax(np.abs(force))]
+            if peak > 0.0:
+                raise InputError(f'{self.source}: {BARRIER_FORCE} peaks at +{peak:.4g} N: the '
+                                 'barrier pushes the car rearwards, which is negative in SAE X '
+                                 'of the car (flip the sign of the column)')
 
 
 def _check_speed_mass(name: str, speed, mass) -> None:
@@ -161,7 +206,9 @@ def read_acd_csv(path) -> AcdData:
     table = _parse_rows(name, rows, line_numbers, header)
 
     for j, column in enumerate(header):  # name the line of the first NaN/inf
-        bad = np.flatnonzero(~np.isfinite(table[:, j]))
+        values = table[:, j]
+        bad = np.flatnonzero(np.isinf(values) if column in SIGNAL_COLUMNS
+                             else ~np.isfinite(values))
         if bad.size:
             raise InputError(f"{name}: line {line_numbers[bad[0]]}, column '{column}': "
                              f'{table[bad[0], j]} is not a finite number')
@@ -176,11 +223,12 @@ def read_acd_csv(path) -> AcdData:
     else:
         accel = table[:, columns[ACCEL_MPS2]]
     deformation = table[:, columns[DEFORMATION]] if DEFORMATION in columns else None
+    force, engine = (table[:, columns[c]] if c in columns else None for c in SIGNAL_COLUMNS)
 
     speed = _metadata_float(name, metadata, SPEED_KEY)
     mass = _metadata_float(name, metadata, MASS_KEY)
     _check_speed_mass(name, speed, mass)
-    return AcdData(t, accel, deformation, speed, mass, metadata, name).validate()
+    return AcdData(t, accel, deformation, speed, mass, metadata, name, force, engine).validate()
 
 
 def _check_header(name: str, header: list[str], line: int) -> dict[str, int]:
@@ -244,9 +292,11 @@ def write_acd_csv(path, acd: AcdData) -> None:
             meta[key] = ' '.join(str(value).split())  # one line per entry
     columns = [acd.t_s, acd.accel_mps2]
     header = [TIME, ACCEL_MPS2]
-    if acd.deformation_m is not None:
-        columns.append(acd.deformation_m)
-        header.append(DEFORMATION)
+    for column, values in ((DEFORMATION, acd.deformation_m), (BARRIER_FORCE, acd.barrier_force_N),
+                           (ENGINE_ACCEL, acd.engine_accel_mps2)):
+        if values is not None:
+            columns.append(values)
+            header.append(column)
     lines = ['# ACD crash pulse written by mkm_ros (SAE sign: accel < 0 while decelerating)']
     lines += [f'# {key}: {value}' for key, value in meta.items()]
     lines.append(','.join(header))

@@ -24,6 +24,7 @@ from pathlib import Path
 
 import numpy as np
 
+from mkm_ros.data import ev5_signals as sig
 from mkm_ros.data.acd import AcdData
 from mkm_ros.errors import InputError
 from mkm_ros.signals.cfc import cfc_filter, integrate_pulse, remove_bias
@@ -33,7 +34,7 @@ from mkm_ros.units import G0, KMH
 UNIT_SCALE = {"G'S": G0, 'NWT': 1.0, 'NWM': 1.0, 'MM': 1.0e-3, 'DPS': np.pi / 180.0}
 BODY_LOCATIONS = ('FLLR', 'FLRR')  # rear seat crossmember (floor), left / right
 BODY_DESCRIPTION = 'REAR SEAT CROSSMEMBER'
-ACCEL_CFC, CRUSH_CFC, BARRIER_CFC = 60, 180, 60  # J211 practice (domain notes)
+ACCEL_CFC, CRUSH_CFC = 60, 180  # J211 practice (domain notes)
 
 
 @dataclass
@@ -50,6 +51,7 @@ class Ev5Channel:
     description: str
     path: Path
     exists: bool
+    record_s: tuple[float, float] | None = None  # valid record (first, last point), s
 
 
 @dataclass
@@ -147,6 +149,15 @@ def _optional_number(row: list[str], index: int) -> float | None:
     return value if np.isfinite(value) else None
 
 
+def _record(row: list[str]) -> tuple[float, float] | None:
+    """(first, last) valid time of a channel, s, from INSTRUMENTATION fields 14-16 (first and
+    last point, time step in µs); None when the header leaves them blank."""
+    first, last, step = (_optional_number(row, i) for i in (14, 15, 16))
+    if first is None or last is None or step is None or step <= 0 or last < first:
+        return None
+    return first * step * 1e-6, last * step * 1e-6
+
+
 def read_ev5(path) -> Ev5Test:
     """Parse an EV5 header (a .EV5 file or a folder holding one) and list its channels."""
     path = find_ev5(path)
@@ -182,7 +193,8 @@ def read_ev5(path) -> Ev5Test:
             curve=curve, vehicle=int(_number(path, 'INSTRUMENTATION', row, 0, 'vehicle')),
             sensor=row[2].strip(), location=row[4].strip(), axis=row[5].strip(),
             unit=row[7].strip(), status=row[18].strip(), data_status=row[17].strip(),
-            description=row[-1].strip(), path=file, exists=file.is_file()))
+            description=row[-1].strip(), path=file, exists=file.is_file(),
+            record_s=_record(row)))
 
     number = next((m.group(1) for c in comments
                    if (m := re.search(r'Test Number:\s*(\w+)', c))), path.stem.lstrip('vV'))
@@ -218,11 +230,16 @@ def _mean_of(test: Ev5Test, curves: list[int]) -> tuple[np.ndarray, np.ndarray]:
 
 
 def ev5_to_acd(test: Ev5Test) -> AcdData:
-    """The vehicle pulse of an EV5 test as AcdData.
+    """The vehicle pulse of an EV5 test as AcdData, with every other signal it carries.
 
     Acceleration: mean of the primary left/right rear-seat-crossmember X channels after bias
     removal, CFC 60 [m/s², SAE: negative while decelerating]. Deformation: the same mean at
     CFC 180 integrated twice from the impact speed (dynamic crush, positive) [m].
+    barrier_force_N: the summed barrier Fx load cells, CFC 60 [N] (None, with a warning, when
+    some are missing or not in newtons). engine_accel_mps2: mean of the engine X
+    accelerometers where all are valid, CFC 60 [m/s²] (NaN after one of them ends).
+    channels: every body accelerometer (primary and redundant), engine accelerometer and the
+    barrier sum as ``Signal`` values (``data.ev5_signals``).
     """
     body = body_channels(test)
     chosen = [ch.curve for ch in body if ch.status == 'P'] or [ch.curve for ch in body[:1]]
@@ -235,42 +252,21 @@ def ev5_to_acd(test: Ev5Test) -> AcdData:
     accel_60 = cfc_filter(accel, dt, ACCEL_CFC, name=name)
     crush = integrate_pulse(t, cfc_filter(accel, dt, CRUSH_CFC, name=name),
                             test.impact_speed_mps).crush_m
+    engines = sig.engine_signals(test, t)
+    barrier = sig.barrier_signal(test, t)
+    channels = sig.body_signals(test, body, t) + engines + ([barrier] if barrier else [])
     metadata = {
         'impact_speed_mps': repr(test.impact_speed_mps), 'test_mass_kg': repr(test.test_mass_kg),
         'test_number': test.test_number, 'title': test.title, 'format': 'NHTSA EV5',
         'channels': ','.join(f'{c:03d}' for c in chosen),
         'accel_cfc': str(ACCEL_CFC), 'deformation_cfc': str(CRUSH_CFC),
     }
+    if engines:
+        metadata['engine_accel_cfc'] = str(sig.ACCEL_CFC)
+        metadata['engine_channels'] = ','.join(f'{s.channels[0]:03d}' for s in engines)
+    if barrier is not None:
+        metadata['barrier_force_cfc'] = str(sig.BARRIER_CFC)
+        metadata['barrier_channels'] = str(len(barrier.channels))
     return AcdData(t, accel_60, crush, test.impact_speed_mps, test.test_mass_kg, metadata,
-                   str(test.path)).validate()
-
-
-@dataclass
-class BarrierForce:
-    """Summed barrier load-cell Fx [N] (CFC 60, bias removed) on t_s [s]. SAE sign: negative
-    while the barrier pushes the car back, the same sign as the car's m·a."""
-    t_s: np.ndarray
-    force_n: np.ndarray
-    curves: list[int]
-
-
-def barrier_force(test: Ev5Test) -> BarrierForce | None:
-    """Sum of the barrier Fx load cells, or None when the test has none on disk.
-
-    Raises InputError when only some of the listed Fx files exist: a partial sum would look
-    like a valid but too small force.
-    """
-    fx = [ch for ch in test.channels
-          if ch.vehicle == 0 and ch.sensor == 'LC' and ch.unit == 'NWT'
-          and ch.description.endswith('Fx') and ch.data_status != 'NO']
-    present = [ch.curve for ch in fx if ch.exists]
-    if not present:
-        return None
-    if len(present) != len(fx):
-        missing = [ch.curve for ch in fx if not ch.exists]
-        raise InputError(f'{test.path}: {len(missing)} of {len(fx)} barrier Fx channel files '
-                         f'are missing (e.g. curve {missing[0]:03d})')
-    t, mean = _mean_of(test, present)
-    dt = float(np.median(np.diff(t)))
-    force = cfc_filter(mean * len(present), dt, BARRIER_CFC, name=f'{test.path} barrier Fx')
-    return BarrierForce(t, force, present)
+                   str(test.path), None if barrier is None else barrier.values,
+                   sig.engine_mean(engines), tuple(channels)).validate()

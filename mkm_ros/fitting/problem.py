@@ -1,8 +1,11 @@
-"""A fitting problem: chain, scenario, crash-data target, bounds, PSO settings, and the objective.
+"""A fitting problem: chain, scenario, crash-data target, bounds, PSO and polish settings, and
+the objective.
 
-The objective is the one definition of ``error`` every front uses (``mkm fit``, the ROS
-optimizer, the diagnosis): the RMSE of the vehicle-body acceleration (m/s²) between model and
-ACD over the ACD window, on the model's output grid, plus an optional weighted deformation RMSE.
+The objective (``fitting.objective``) is the one definition of ``error`` every front uses
+(``mkm fit``, the ROS optimizer, the diagnosis): with the default weights the RMSE of the
+vehicle-body acceleration (m/s²) between the model, CFC filtered like the data channel, and the
+ACD over the ACD window on the model's output grid; ``objective.weights.*`` add the barrier
+force, the engine acceleration and the deformation, each normalised by its data's RMS.
 """
 from __future__ import annotations
 
@@ -13,20 +16,32 @@ import numpy as np
 from mkm_ros.config import Settings
 from mkm_ros.data.acd import AcdData
 from mkm_ros.errors import InputError
+from mkm_ros.fitting.objective import (CFC_KEYS, Objective, SignalTarget, build_objective,
+                                       model_cfc)
+from mkm_ros.fitting.polish import PolishOptions
 from mkm_ros.fitting.pso import PsoOptions
+from mkm_ros.fitting.space import SearchSpace
 from mkm_ros.model.chain import Chain
 from mkm_ros.model.simulate import Scenario, SimResult, simulate
 
 
 @dataclass(frozen=True)
 class Target:
-    """ACD resampled on the model grid. mask: samples inside the scored window."""
+    """ACD resampled on the model grid. mask: samples inside the scored window.
+
+    accel_mps2 / deformation_m: body acceleration (m/s²) and crush (m) on ``t_s``;
+    signals: every measured signal usable by the objective, {name: SignalTarget} (see
+    ``fitting.objective``: body_accel always, barrier_force, engine_accel, deformation when the
+    ACD has them), each with its own mask (window and the channel's valid record).
+    """
 
     t_s: np.ndarray
     accel_mps2: np.ndarray
     deformation_m: np.ndarray | None
     mask: np.ndarray
     deformation_scale: float  # m/s² per m: peak |accel| / peak crush of the data
+    signals: dict = field(default_factory=dict)
+    source: str = '<acd>'
 
     @classmethod
     def from_acd(cls, acd: AcdData, t_s: np.ndarray, window_end_s: float = 0.0) -> 'Target':
@@ -41,21 +56,63 @@ class Target:
             deform = np.interp(t_s, acd.t_s, acd.deformation_m)
             peak_d = np.abs(deform[mask]).max()
             scale = float(np.abs(accel[mask]).max() / peak_d) if peak_d > 0 else 0.0
-        return cls(t_s, accel, deform, mask, scale)
+        dt = float(t_s[1] - t_s[0])
+        signals = {}
+        for name, values in (('body_accel', acd.accel_mps2),
+                             ('barrier_force', acd.barrier_force_N),
+                             ('engine_accel', acd.engine_accel_mps2),
+                             ('deformation', acd.deformation_m)):
+            sig = _signal_target(name, acd, values, t_s, mask, dt)
+            if sig is not None:
+                signals[name] = sig
+        if 'body_accel' not in signals:
+            raise InputError(f'{acd.source}: the body acceleration is zero over the window')
+        return cls(t_s, accel, deform, mask, scale, signals, acd.source)
+
+
+def _signal_target(name: str, acd: AcdData, values, t_s, mask, dt_s) -> SignalTarget | None:
+    """One ACD signal on the model grid; None when absent, without valid samples in the
+    window, or identically zero there (no scale to normalise by)."""
+    if values is None:
+        return None
+    values = np.asarray(values, float)
+    ok = np.isfinite(values)
+    if not ok.any():
+        return None
+    t_ok = acd.t_s[ok]
+    data = np.interp(t_s, t_ok, values[ok])
+    # a channel that stops early (invalid tail) or starts late is scored where it is valid
+    valid = mask & (t_s >= t_ok[0] - 1e-12) & (t_s <= t_ok[-1] + 1e-12)
+    if valid.sum() < 10:
+        return None
+    rms = float(np.sqrt(np.mean(data[valid] ** 2)))
+    if rms <= 0.0:
+        return None
+    cfc = None if name == 'deformation' else model_cfc(acd.metadata.get(CFC_KEYS[name]), dt_s)
+    return SignalTarget(name, data, valid, rms, cfc)
 
 
 def score(body_accel: np.ndarray, deformation: np.ndarray, stable: np.ndarray, target: Target,
           deformation_weight: float = 0.0) -> np.ndarray:
-    """Error per parameter set, m/s²: RMSE of body acceleration (+ weighted deformation RMSE).
+    """Error per parameter set, m/s², from the body acceleration and deformation alone.
 
-    body_accel, deformation: (P, T) on ``target.t_s``; stable: (P,). Unstable sets score +inf.
+    For fronts that only have those two curves of a response (the ROS optimizer today): the
+    objective with weights body_accel 1 and deformation ``deformation_weight``, the model body
+    acceleration filtered like the data (``fitting.objective``). body_accel, deformation: (P, T)
+    on ``target.t_s``; stable: (P,). Unstable sets score +inf. A problem's own objective
+    (``FitProblem.score``) may weight more signals.
     """
-    m = target.mask
-    err = np.sqrt(np.mean((body_accel[:, m] - target.accel_mps2[m]) ** 2, axis=1))
-    if deformation_weight > 0 and target.deformation_m is not None:
-        rms_d = np.sqrt(np.mean((deformation[:, m] - target.deformation_m[m]) ** 2, axis=1))
-        err = err + deformation_weight * target.deformation_scale * rms_d
-    return np.where(np.asarray(stable, bool) & np.isfinite(err), err, np.inf)
+    weights = {'body_accel': 1.0}
+    if deformation_weight > 0 and 'deformation' in target.signals:
+        weights['deformation'] = deformation_weight
+    body = target.signals['body_accel']
+    sigs = [target.signals[n] for n in weights]
+    obj = Objective(tuple(sigs), weights, np.ones(1), None, float(target.t_s[1] - target.t_s[0]),
+                    body.scale)
+    curves = {'body_accel': obj.model_signal('body_accel', np.asarray(body_accel)[..., None],
+                                             cfc=body.cfc),
+              'deformation': deformation}
+    return obj.errors_of(curves, stable)
 
 
 @dataclass
@@ -72,6 +129,16 @@ class FitProblem:
     pso: PsoOptions
     deformation_weight: float = 0.0
     notes: list[str] = field(default_factory=list)
+    objective: Objective | None = None
+    polish: PolishOptions = PolishOptions()
+
+    def __post_init__(self):
+        if self.objective is None:  # body acceleration (and deformation when weighted)
+            weights = {'body_accel': 1.0}
+            if self.deformation_weight > 0:
+                weights['deformation'] = self.deformation_weight
+            self.objective = build_objective(self.target, weights, self.chain,
+                                             self.scenario.kind, self.scenario.dt_s)
 
     @property
     def names(self) -> list[str]:
@@ -80,6 +147,11 @@ class FitProblem:
     @property
     def v0_mps(self) -> float:
         return self.acd.impact_speed_mps
+
+    @property
+    def space(self) -> SearchSpace:
+        """The PSO's and the polish's search space (log10 where ``pso.log_space``)."""
+        return SearchSpace.of(self.lower, self.upper, self.pso.log_space)
 
     def split(self, x: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """(P, 2E) or (2E,) vectors → k (P, E), c (P, E)."""
@@ -95,9 +167,13 @@ class FitProblem:
         """The PSO objective: (P, 2E) candidates → (P,) errors in m/s²."""
         return self.score(self.simulate(x))
 
+    def residuals(self, x: np.ndarray) -> np.ndarray:
+        """The polish's objective: (P, 2E) candidates → (P, N) residual vectors, |r| = error."""
+        return self.objective.residuals(self.simulate(x))
+
     def score(self, sim: SimResult) -> np.ndarray:
-        return score(sim.body_accel_mps2, sim.deformation_m, sim.stable, self.target,
-                     self.deformation_weight)
+        """(P,) errors, m/s², of an unfiltered chain response (filtered here like the data)."""
+        return self.objective.errors(sim)
 
     def parameters(self, x: np.ndarray) -> dict[str, float]:
         return {n: float(v) for n, v in zip(self.names, np.ravel(x))}
@@ -157,6 +233,11 @@ def build_problem(settings: Settings, acd: AcdData) -> FitProblem:
                      constriction=settings['pso.constriction'], seed=settings['pso.seed'],
                      inertia_end=inertia_end if inertia_end > 0 else None,
                      log_space=(bool(settings['bounds.log_space']),) * (2 * e))
+    weights = {name: settings[f'objective.weights.{name}']
+               for name in ('body_accel', 'barrier_force', 'engine_accel')}
+    weights['deformation'] = settings['objective.deformation_weight']
+    objective = build_objective(target, weights, chain, kind, dt, settings['model.engine_mass'])
+    polish = PolishOptions(method=settings['polish.method'], starts=settings['polish.starts'],
+                           max_iterations=settings['polish.max_iterations'])
     return FitProblem(chain, scenario, target, acd, lower, upper, x_init, pso,
-                      settings['objective.deformation_weight'], notes)
-
+                      settings['objective.deformation_weight'], notes, objective, polish)

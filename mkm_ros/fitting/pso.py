@@ -6,8 +6,9 @@ Update rule (inertia form), per particle and dimension, in the *search space*:
     v <- clip(v, -vmax, vmax);   z <- z + v
 
 The search space is log10(x) for dimensions flagged in ``PsoOptions.log_space`` (stiffnesses and
-damping coefficients spanning decades) and x itself otherwise; the objective always sees x in the
-original space, in whatever units the caller uses (SI for the crash model).
+damping coefficients spanning decades) and x itself otherwise (``fitting.space.SearchSpace``, the
+one mapping shared with the polish); the objective always sees x in the original space, in
+whatever units the caller uses (SI for the crash model).
 
 ``Swarm`` is the stepwise form (``ask`` the candidates, evaluate them anywhere, ``tell`` the
 errors), so remote simulators can evaluate a swarm asynchronously; ``pso_minimize`` is a loop
@@ -22,12 +23,12 @@ from typing import Callable, Sequence
 import numpy as np
 
 from mkm_ros.errors import InputError
+from mkm_ros.fitting.space import ON_BOUND_FRACTION, SearchSpace
 
 # Clerc & Kennedy (2002) constriction chi = 0.7298 for phi = 4.1, written in inertia form.
 CONSTRICTION_INERTIA = 0.7298
 CONSTRICTION_C = 1.49618
 BOUNDARIES = ('clip', 'reflect')
-ON_BOUND_FRACTION = 1e-3  # a best x within 0.1 % of the search range from a bound is "on the bound"
 
 
 def _show(value) -> str:
@@ -142,6 +143,8 @@ class PsoResult:
     on_bound: names (or indices, without names) of dimensions whose best x is within 0.1 % of the
         search range from a bound -- the box may be cutting off the optimum.
     success: True when a finite error was found.
+    population_x, population_fun: every particle's personal best (P, D) and its error (P,), the
+        other good points the polish may start from.
     """
 
     x: np.ndarray
@@ -153,6 +156,8 @@ class PsoResult:
     message: str
     on_bound: list
     success: bool
+    population_x: np.ndarray | None = None
+    population_fun: np.ndarray | None = None
 
 
 def _check_bounds(lower, upper, names, log_space):
@@ -201,37 +206,26 @@ class Swarm:
     def __init__(self, lower, upper, options: PsoOptions = PsoOptions(), *,
                  names: Sequence[str] | None = None, x0=None):
         self.options = options
-        self._lower, self._upper, self._names, self._labels, self._log = _check_bounds(
+        self._lower, self._upper, self._names, self._labels, log = _check_bounds(
             lower, upper, names, options.log_space)
-        self._lo = self._to_search(self._lower)
-        self._hi = self._to_search(self._upper)
+        self.space = SearchSpace(self._lower, self._upper, log)
+        self._lo = self.space.lo
+        self._hi = self.space.hi
         self._range = self._hi - self._lo
         self._vmax = options.velocity_limit * self._range
         n, dim = options.particles, self._lower.size
         self._rng = np.random.default_rng(options.seed)
         self._z = self._lo + self._range * self._rng.random((n, dim))
         self._v = self._vmax * (2.0 * self._rng.random((n, dim)) - 1.0)
-        self._x = self._to_original(self._z)
+        self._x = self.space.to_original(self._z)
         if x0 is not None:
             x0 = self._check_x0(x0)
             self._x[:len(x0)] = x0  # evaluate the warm start exactly, not a log round trip of it
-            self._z[:len(x0)] = self._to_search(x0)
+            self._z[:len(x0)] = self.space.to_search(x0)
         self._evaluated = 0  # swarms evaluated so far (iteration 0 is the initial swarm)
         self._errors = None
         self._history = np.empty(options.iterations + 1)
         self._history_x = np.empty((options.iterations + 1, dim))
-
-    # -- space transforms ------------------------------------------------------------------
-    def _to_search(self, x: np.ndarray) -> np.ndarray:
-        z = np.array(x, dtype=float)
-        z[..., self._log] = np.log10(z[..., self._log])
-        return z
-
-    def _to_original(self, z: np.ndarray) -> np.ndarray:
-        x = z.copy()
-        x[:, self._log] = 10.0 ** z[:, self._log]
-        # 10**log10(bound) can miss the bound by an ulp; candidates must stay inside the box
-        return np.clip(x, self._lower, self._upper, out=x)
 
     def _check_x0(self, x0) -> np.ndarray:
         x0 = np.array(x0, dtype=float, ndmin=2)
@@ -308,7 +302,7 @@ class Swarm:
         # |v| <= range, so one mirror lands inside; the clip only absorbs rounding
         self._z = np.clip(z, self._lo, self._hi)
         self._v = v
-        self._x = self._to_original(self._z)
+        self._x = self.space.to_original(self._z)
 
     # -- state -----------------------------------------------------------------------------
     @property
@@ -348,11 +342,14 @@ class Swarm:
         tol = ON_BOUND_FRACTION * self._range
         near = (self._range > 0) & ((self._gz - self._lo <= tol) | (self._hi - self._gz <= tol))
         idx = np.flatnonzero(near)
+        pop_x = self._px.copy()
+        pop_f = self._pf.copy()
         on_bound = [self._names[i] if self._names is not None else int(i) for i in idx]
         return PsoResult(x=self._gx.copy(), fun=float(self._gf), nit=k - 1,
                          nfev=k * self.options.particles, history=self._history[:k].copy(),
                          history_x=self._history_x[:k].copy(), message=message,
-                         on_bound=on_bound, success=finite)
+                         on_bound=on_bound, success=finite, population_x=pop_x,
+                         population_fun=pop_f)
 
 
 def pso_minimize(objective: Callable[[np.ndarray], np.ndarray], lower, upper,

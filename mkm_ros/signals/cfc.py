@@ -6,6 +6,7 @@ SAE sign: X forward, so a frontal impact gives a NEGATIVE body acceleration whil
 from typing import NamedTuple
 
 import numpy as np
+from scipy.signal import lfilter, lfilter_zi
 
 from mkm_ros.errors import InputError
 
@@ -70,18 +71,27 @@ def cfc_filter(x, dt_s: float, cfc: int, *, name: str = 'signal') -> np.ndarray:
 
 
 def _two_pole(b, a, rows: np.ndarray) -> np.ndarray:
-    """Run the J211 recursion along axis 1 of rows, starting from the DC steady state."""
-    a0, a1, a2 = b
-    b1, b2 = -a[1], -a[2]
-    # one sample loop; its state is a float for one row (fast) or a vector for a batch
-    samples = rows[0].tolist() if rows.shape[0] == 1 else list(rows.T)
-    out = []
-    x1 = x2 = y1 = y2 = samples[0]  # steady state for a constant input: no start-up step
-    for xi in samples:
-        yi = a0 * xi + a1 * x1 + a2 * x2 + b1 * y1 + b2 * y2
-        out.append(yi)
-        x2, x1, y2, y1 = x1, xi, y1, yi
-    return np.array(out, dtype=float).reshape(rows.shape[1], -1).T
+    """Run the J211 recursion along axis 1 of rows, starting from the DC steady state.
+
+    scipy's lfilter, the whole batch in one call; each row is filtered on its own, so a
+    response gets the same bits alone or inside any batch.
+    """
+    zi = lfilter_zi(b, a)[None, :] * rows[:, :1]  # steady state for a constant input: no step
+    return lfilter(b, a, rows, axis=1, zi=zi)[0]
+
+
+def filter_model_pulse(accel, dt_s: float, cfc: int) -> np.ndarray:
+    """Model responses (..., T) from t = 0, CFC filtered as a measured crash channel is.
+
+    The car moves at constant speed before contact, so 2/CFC seconds of zeros are put before
+    t = 0 first: the phaseless filter then smears the onset of the model pulse into t < 0
+    exactly as it smears the measured one (whose pre-trigger record is filtered with it). The
+    filter is ``cfc_filter``; units and sign are those of accel (also used for forces, N).
+    """
+    x = np.asarray(accel, dtype=float)
+    lead = int(np.ceil(2.0 / (cfc * dt_s)))
+    padded = np.concatenate([np.zeros(x.shape[:-1] + (lead,)), x], axis=-1)
+    return cfc_filter(padded, dt_s, cfc, name='model response')[..., lead:]
 
 
 def remove_bias(t_s, x, t_end_s: float = 0.0) -> np.ndarray:

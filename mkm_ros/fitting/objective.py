@@ -1,0 +1,204 @@
+"""The objective: one definition of ``error`` for every front (mkm fit, the ROS optimizer, the
+diagnosis), over one or several measured signals.
+
+Signals (names used in config, JSON and CONTRACTS.md), model side -> data side:
+  body_accel     m1's acceleration, m/s²            <- the body accelerometers (ACD accel)
+  barrier_force  sum of m_i·a_i over the chain, N   <- the summed barrier load cells (barrier
+                 (= minus the force of the front     scenario only; SAE X of the car: negative
+                 element on the held front mass)     while the barrier pushes the car back)
+  engine_accel   the engine mass' acceleration,     <- the engine accelerometer
+                 m/s² (``engine_index``: mkm7 m4,
+                 two_mass m2; single_kelvin has none)
+  deformation    the body's travel since contact, m <- ACD deformation (crush)
+Each model signal is CFC filtered like its data channel (class from the ACD metadata
+``accel_cfc``, ``barrier_force_cfc``, ``engine_accel_cfc``) when the model grid is fine enough
+for that class (J211: sampling >= 6x the -3 dB frequency), else left unfiltered; deformation is
+never filtered.
+
+Normalisation: with RMSE_s the RMSE of signal s over its scored samples and RMS_s the RMS of
+its data there,
+
+    error = RMS_body · sqrt( sum_s w_s · (RMSE_s / RMS_s)² )      [m/s²]
+
+so each signal counts by its relative misfit (no unit dominates) and the figure reads as a body
+acceleration RMSE: with the default weights (body_accel 1, the others 0) it IS the RMSE of the
+body acceleration. It is a sum of squares: ``residuals`` returns the vector r with
+|r|² = error², which the least-squares polish minimises.
+"""
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+from mkm_ros.errors import InputError
+from mkm_ros.signals.cfc import (CFC_CLASSES, MIN_RATE_PER_3DB, MINUS_3DB_RATIO,
+                                 filter_model_pulse)
+
+SIGNALS = ('body_accel', 'barrier_force', 'engine_accel', 'deformation')
+UNITS = {'body_accel': 'm/s²', 'barrier_force': 'N', 'engine_accel': 'm/s²', 'deformation': 'm'}
+CFC_KEYS = {'body_accel': 'accel_cfc', 'barrier_force': 'barrier_force_cfc',
+            'engine_accel': 'engine_accel_cfc'}
+# the engine mass of each preset (0-based index into the chain, rear first)
+ENGINE_MASS = {'mkm7': 3, 'two_mass': 1}
+
+
+@dataclass(frozen=True)
+class SignalTarget:
+    """One measured signal on the model grid.
+
+    data: (T,) in the signal's SI unit; mask: (T,) samples scored (inside the window and
+    inside the channel's valid record); scale: RMS of data over mask (> 0); cfc: class the
+    model is filtered with (None: unfiltered).
+    """
+
+    name: str
+    data: np.ndarray
+    mask: np.ndarray
+    scale: float
+    cfc: int | None
+
+    @property
+    def unit(self) -> str:
+        return UNITS[self.name]
+
+
+def model_cfc(cfc_text, dt_s: float) -> int | None:
+    """The CFC class to filter a model signal with: the data channel's class (metadata text)
+    when the model grid (dt_s, s) is fine enough for it, else None (left unfiltered)."""
+    try:
+        cfc = int(float(cfc_text)) if cfc_text not in (None, '') else None
+    except ValueError:
+        return None
+    if cfc not in CFC_CLASSES or 1.0 / dt_s < MIN_RATE_PER_3DB * MINUS_3DB_RATIO * cfc:
+        return None
+    return cfc
+
+
+def engine_index(chain, override: int = 0) -> int | None:
+    """0-based index of the engine mass: ``override`` (1-based, 0 = automatic), else the
+    preset's (mkm7 m4 engine_and_mount, two_mass m2 front_structure), else a mass named
+    'engine...', else None."""
+    if override:
+        if not 1 <= override <= chain.n_masses:
+            raise InputError(f'model.engine_mass: m{override} is not a mass of the '
+                             f'{chain.n_masses}-mass chain')
+        return override - 1
+    for i, name in enumerate(chain.names):
+        if 'engine' in name:
+            return i
+    if chain.preset in ENGINE_MASS and chain.n_masses > ENGINE_MASS[chain.preset]:
+        return ENGINE_MASS[chain.preset]
+    return None
+
+
+@dataclass(frozen=True)
+class Objective:
+    """Weighted, normalised multi-signal least squares (module docstring).
+
+    signals: the scored signals (weight > 0), body_accel first; weights: {name: w}; masses_kg:
+    the chain's masses (barrier force = sum m_i a_i); engine: engine mass index or None;
+    dt_s: model grid step, s.
+    """
+
+    signals: tuple[SignalTarget, ...]
+    weights: dict
+    masses_kg: np.ndarray
+    engine: int | None
+    dt_s: float
+    reference_scale: float  # RMS of the body acceleration data, m/s²
+
+    @property
+    def names(self) -> list[str]:
+        return [s.name for s in self.signals]
+
+    def model_signal(self, name: str, a: np.ndarray, deformation: np.ndarray | None = None,
+                     cfc: int | None = None) -> np.ndarray:
+        """Model curve (P, T) of signal ``name`` from accelerations a (P, T, N), m/s², and the
+        deformation (P, T), m, filtered with ``cfc`` (None: unfiltered)."""
+        if name == 'body_accel':
+            y = a[..., 0]
+        elif name == 'barrier_force':
+            y = a @ self.masses_kg
+        elif name == 'engine_accel':
+            y = a[..., self.engine]
+        elif name == 'deformation':
+            return np.asarray(deformation)
+        else:
+            raise KeyError(name)
+        return filter_model_pulse(y, self.dt_s, cfc) if cfc is not None else np.array(y)
+
+    def curves(self, a: np.ndarray, deformation: np.ndarray | None = None) -> dict:
+        """{name: (P, T)} the scored model signals, each filtered like its data."""
+        return {s.name: self.model_signal(s.name, a, deformation, s.cfc) for s in self.signals}
+
+    def residuals_of(self, curves: dict, stable=None) -> np.ndarray:
+        """(P, N) weighted residual vectors, |r|² = error²; unstable rows get large finite
+        values (100 x the data scale) so a least-squares step onto them is rejected."""
+        parts = []
+        for s in self.signals:
+            f = np.sqrt(self.weights[s.name] / s.mask.sum()) * self.reference_scale / s.scale
+            parts.append(f * (np.asarray(curves[s.name])[:, s.mask] - s.data[s.mask]))
+        r = np.concatenate(parts, axis=1)
+        bad = ~np.isfinite(r).all(axis=1)
+        if stable is not None:
+            bad |= ~np.asarray(stable, bool)
+        if bad.any():
+            r[bad] = 100.0 * self.reference_scale
+        return r
+
+    def errors_of(self, curves: dict, stable) -> np.ndarray:
+        """(P,) error, m/s²; unstable or non-finite sets score +inf."""
+        r = self.residuals_of(curves)
+        err = np.sqrt(np.sum(r * r, axis=1))
+        return np.where(np.asarray(stable, bool) & np.isfinite(err), err, np.inf)
+
+    def rmse_of(self, curves: dict) -> dict:
+        """{name: (P,)} plain RMSE of each scored signal, in its unit."""
+        return {s.name: np.sqrt(np.mean((np.asarray(curves[s.name])[:, s.mask]
+                                         - s.data[s.mask]) ** 2, axis=1))
+                for s in self.signals}
+
+    # -- on a SimResult of the chain -------------------------------------------------------
+    def residuals(self, sim) -> np.ndarray:
+        """(P, N) residual vectors of a chain SimResult."""
+        return self.residuals_of(self.curves(sim.a, sim.deformation_m), sim.stable)
+
+    def errors(self, sim) -> np.ndarray:
+        """(P,) errors, m/s², of a chain SimResult."""
+        return self.errors_of(self.curves(sim.a, sim.deformation_m), sim.stable)
+
+
+def build_objective(target, weights: dict, chain, scenario_kind: str, dt_s: float,
+                    engine_mass: int = 0) -> Objective:
+    """The objective of ``target`` (a ``problem.Target``) with ``weights`` {signal: w >= 0}.
+
+    A weighted signal the data lack, or the scenario cannot produce (barrier force in the
+    force scenario, engine acceleration of a chain without an engine mass), is an InputError
+    naming ``objective.weights.<signal>``.
+    """
+    unknown = sorted(set(weights) - set(SIGNALS))
+    if unknown:
+        raise InputError(f'objective.weights.{unknown[0]}: unknown signal '
+                         f'(known: {", ".join(SIGNALS)})')
+    if weights.get('body_accel', 0.0) <= 0.0:
+        raise InputError('objective.weights.body_accel: must be > 0 (the body acceleration is '
+                         'the signal every error is expressed in)')
+    engine = engine_index(chain, engine_mass)
+    signals = []
+    for name in SIGNALS:
+        w = float(weights.get(name, 0.0))
+        if w <= 0.0:
+            continue
+        where = f'objective.weights.{name}'
+        if name not in target.signals:
+            raise InputError(f'{where}: {target.source} has no {name} signal')
+        if name == 'barrier_force' and scenario_kind != 'barrier':
+            raise InputError(f'{where}: only the barrier scenario has a barrier force')
+        if name == 'engine_accel' and engine is None:
+            raise InputError(f'{where}: the {chain.preset} chain has no engine mass '
+                             '(set model.engine_mass)')
+        signals.append(target.signals[name])
+    ref = target.signals['body_accel'].scale
+    return Objective(tuple(signals), {s.name: float(weights[s.name]) for s in signals},
+                     chain.m, engine, dt_s, ref)
