@@ -130,6 +130,9 @@ def test_every_body_and_engine_channel_with_its_description(bundled_acd):
     rms = [np.sqrt(np.mean((a.values[after] - b.values[after]) ** 2))
            for a, b in ((body[0], body[2]), (body[1], body[3]))]
     assert rms == pytest.approx([9.1, 3.9], abs=0.3)
+    [spare] = acd.redundant_body()
+    assert spare.label == 'curves 099,100' and spare.status == 'R'
+    assert np.allclose(spare.values, (body[2].values + body[3].values) / 2)
     top, bottom = [c for c in acd.channels if c.kind == 'engine_accel']
     assert top.description == 'TOP OF ENGINE X' and top.valid.all()
     assert bottom.channels == (96,) and 'No valid data after 67ms' in bottom.description

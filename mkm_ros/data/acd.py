@@ -80,6 +80,28 @@ class AcdData:
         """The individual body accelerometers (primary and redundant) behind accel_mps2."""
         return [ch for ch in self.channels if ch.kind == 'body_accel']
 
+    def redundant_body(self) -> list[Signal]:
+        """Estimates of the same quantity as accel_mps2 from the redundant body sensors.
+
+        accel_mps2 is the mean of the primary body channels (metadata 'channels'); the j-th
+        estimate is the mean of the j-th redundant sensor at each primary's location, when
+        every location has one (10146: 099 and 100 beside 093 and 094). Empty otherwise.
+        """
+        body = self.body_channels()
+        used = {int(c) for c in self.metadata.get('channels', '').split(',') if c.strip()}
+        primaries = [ch for ch in body if ch.channels[0] in used]
+        spares = {p.location: [ch for ch in body if ch.status == 'R'
+                               and ch.location == p.location] for p in primaries}
+        out = []
+        for j in range(min((len(v) for v in spares.values()), default=0)):
+            group = [spares[p.location][j] for p in primaries]
+            out.append(Signal('body_accel', np.mean([g.values for g in group], axis=0),
+                              group[0].unit, group[0].cfc,
+                              tuple(g.channels[0] for g in group),
+                              ','.join(g.location for g in group), 'R',
+                              'mean of ' + ', '.join(g.description for g in group)))
+        return out
+
     @property
     def dt_s(self) -> float:
         """Sample period [s] (median step, robust to rounding in text files)."""

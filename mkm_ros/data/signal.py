@@ -45,6 +45,11 @@ class Signal:
         return f'{self.kind}_{self.channels[0]:03d}-{self.channels[-1]:03d}'
 
     @property
+    def label(self) -> str:
+        """e.g. 'curves 099,100': the source channels in words."""
+        return 'curves ' + ','.join(f'{c:03d}' for c in self.channels)
+
+    @property
     def valid(self) -> np.ndarray:
         """(T,) bool: samples with valid data."""
         return np.isfinite(self.values)
