@@ -62,7 +62,8 @@ def test_fit_json_contract(tmp_path, capsys):
     res = json.loads(out.read_text())
     assert set(res) >= {'error', 'parameters', 'pso', 'history', 'metrics', 'wall_time_s'}
     assert sorted(res['parameters']) == sorted([f'k{i}' for i in range(1, 7)] + [f'c{i}' for i in range(1, 7)])
-    assert len(res['history']) == 6 and res['history'][-1] == res['error']
+    assert len(res['history']) == 6 and res['history'][-1] == res['pso_error']
+    assert res['error'] <= res['pso_error']  # the polish never loses
     assert set(res['metrics']['iso18571']) >= {'corridor', 'phase', 'magnitude', 'slope', 'overall'}
     for name in ('fit_acceleration.png', 'fit_deformation.png', 'fit_convergence.png'):
         assert (tmp_path / name).stat().st_size > 1000

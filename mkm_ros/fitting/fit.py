@@ -14,6 +14,7 @@ from typing import Callable
 import numpy as np
 
 from mkm_ros.fitting.evaluate import evaluate, response_metrics  # noqa: F401 (re-exported)
+from mkm_ros.fitting.identify import Identifiability, identify_fit
 from mkm_ros.fitting.polish import PolishResult, least_squares_polish, pick_starts
 from mkm_ros.fitting.problem import FitProblem
 from mkm_ros.fitting.pso import PsoResult, Swarm
@@ -45,6 +46,7 @@ class FitResult:
     pso_parameters: dict[str, float] | None = None
     polish: PolishResult | None = None
     pso_wall_time_s: float | None = None
+    identifiability: Identifiability | None = None
 
     def __post_init__(self):
         if self.pso_error is None:
@@ -72,6 +74,8 @@ class FitResult:
                 'starts': len(pol.starts), 'start_errors': [float(f) for f in pol.start_funs],
                 'end_errors': [float(f) for f in pol.funs], 'nfev': pol.nfev,
                 'batches': pol.batches, 'message': pol.message},
+            'identifiability': (None if self.identifiability is None
+                                else self.identifiability.to_json()),
             'objective': {'weights': dict(problem.objective.weights),
                           'signals': {s.name: {'unit': s.unit, 'data_rms': s.scale,
                                                'cfc': s.cfc, 'samples': int(s.mask.sum())}
@@ -133,10 +137,11 @@ def fit(problem: FitProblem, *, polish: str | None = None,
             progress(swarm.iteration, swarm.best_fun)
     result = swarm.result()
     pso_wall = time.perf_counter() - start
-    x, err, pol = result.x, float(result.fun), None
+    x, err, pol, ident = result.x, float(result.fun), None, None
     if method == 'lsq' and result.success:
         pol = polish_result(problem, result)
         x, err = pol.x, pol.fun
+        ident = identify_fit(problem, pol)
     wall = time.perf_counter() - start
     best = problem.simulate(x)
     metrics = evaluate(problem, best)
@@ -147,7 +152,7 @@ def fit(problem: FitProblem, *, polish: str | None = None,
                       stacklevel=2)
     return FitResult(err, problem.parameters(x), result, metrics, wall, best, on_bound,
                      list(problem.notes), float(result.fun), problem.parameters(result.x), pol,
-                     pso_wall)
+                     pso_wall, ident)
 
 
 def polish_result(problem: FitProblem, result: PsoResult) -> PolishResult:

@@ -129,8 +129,15 @@ class Objective:
         return filter_model_pulse(y, self.dt_s, cfc) if cfc is not None else np.array(y)
 
     def curves(self, a: np.ndarray, deformation: np.ndarray | None = None) -> dict:
-        """{name: (P, T)} the scored model signals, each filtered like its data."""
-        return {s.name: self.model_signal(s.name, a, deformation, s.cfc) for s in self.signals}
+        """{name: (P, T)} the scored model signals, each filtered like its data (the signals
+        of one CFC class in one filter call)."""
+        raw = {s.name: self.model_signal(s.name, a, deformation) for s in self.signals}
+        for cfc in {s.cfc for s in self.signals if s.cfc is not None}:
+            names = [s.name for s in self.signals if s.cfc == cfc]
+            rows = filter_model_pulse(np.concatenate([raw[n] for n in names]), self.dt_s, cfc)
+            for n, part in zip(names, np.split(rows, len(names))):
+                raw[n] = part
+        return raw
 
     def residuals_of(self, curves: dict, stable=None) -> np.ndarray:
         """(P, N) weighted residual vectors, |r|² = error²; unstable rows get large finite

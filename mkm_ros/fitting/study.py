@@ -173,7 +173,9 @@ def plan_study(config, acd=None, seeds: Sequence[int] = range(1, 11),
     plan.problem()  # a bad config or crash-data file fails here, once, before any work
     for setting in plan.settings:
         for seed in seeds:
-            over = extra + tuple(setting.overrides().items()) + (('pso.seed', seed),)
+            # the paper's procedure: PSO only, no polish (its tables compare PSO settings)
+            over = ((('polish.method', 'none'),) + extra + tuple(setting.overrides().items())
+                    + (('pso.seed', seed),))
             plan.runs.append((setting, seed))
             plan.tasks.append(FitTask(plan.config, plan.acd, over,
                                       f'{plan.scenario} {setting.label} seed {seed}'))

@@ -78,8 +78,7 @@ def _first_root(func, t_grid: np.ndarray) -> np.ndarray:
     hit = vals <= 0.0
     found = hit.any(axis=1)
     j = np.argmax(hit, axis=1)
-    lo = np.where(j > 0, t_grid[np.maximum(j, 1)], 0.0)  # grid[j - 1] in t_grid indices
-    hi = t_grid[1 + j]
+    lo, hi = t_grid[j], t_grid[j + 1]  # vals[:, j] is at t_grid[j + 1]
     for _ in range(_BISECTIONS):
         mid = 0.5 * (lo + hi)
         neg = func(mid[:, None])[:, 0] <= 0.0
@@ -104,18 +103,21 @@ def simulate_bilinear(params, mass_kg: float, v0_mps: float, t_s) -> BilinearRes
     t2 = _first_root(lambda tau: _unload_force(unload, ku, c, tau), horizon)  # F = 0
 
     tau = t[None, :] - t0[:, None]
+    unloads = np.isfinite(t1)
+    sep = unloads & np.isfinite(t2)
+    t1f = np.where(unloads, t1, 0.0)[:, None]  # finite stand-ins; the masks below decide
+    t2f = np.where(sep, t2, 0.0)[:, None]
     in1 = (tau >= 0.0) & (tau < t1[:, None])
-    tau2 = tau - t1[:, None]
-    in2 = (tau2 >= 0.0) & (tau2 < t2[:, None])
-    sep = np.isfinite(t1) & np.isfinite(t2)
-    in3 = sep[:, None] & (tau2 >= np.where(sep, t2, 0.0)[:, None])
+    tau2 = tau - t1f
+    in2 = unloads[:, None] & (tau2 >= 0.0) & (tau2 < t2[:, None])
+    in3 = sep[:, None] & (tau2 >= t2f)
     y1, v1 = load.state(np.clip(tau, 0.0, None))
     y2, v2 = unload.state(np.clip(tau2, 0.0, None))
-    ys, vs = unload.state(np.where(sep, t2, 0.0)[:, None])
+    ys, vs = unload.state(t2f[:, 0])
     d = np.where(in1, y1, 0.0)
     d = np.where(in2, d_p[:, None] + y2, d)
-    d = np.where(in3, d_p[:, None] + ys + vs * (tau2 - np.where(sep, t2, 0.0)[:, None]), d)
-    vel = np.where(in1, v1, np.where(in2, v2, np.where(in3, vs, 0.0)))
+    d = np.where(in3, (d_p + ys)[:, None] + vs[:, None] * (tau2 - t2f), d)
+    vel = np.where(in1, v1, np.where(in2, v2, np.where(in3, vs[:, None], 0.0)))
     force = np.where(in1, k[:, None] * y1 + c[:, None] * v1, 0.0)
     force = np.where(in2, ku[:, None] * y2 + c[:, None] * v2, force)
     force = np.maximum(force, 0.0)
