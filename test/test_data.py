@@ -217,6 +217,10 @@ def test_csv_round_trip_is_exact(tmp_path, bundled_acd):
     assert back.impact_speed_mps == bundled_acd.impact_speed_mps
     assert back.test_mass_kg == bundled_acd.test_mass_kg
     assert back.metadata['channels'] == '093,094'
+    # the barrier force and the engine acceleration with its invalid tail (NaN) come back too
+    assert np.array_equal(back.barrier_force_N, bundled_acd.barrier_force_N)
+    assert np.array_equal(back.engine_accel_mps2, bundled_acd.engine_accel_mps2, equal_nan=True)
+    assert np.isnan(back.engine_accel_mps2[-1]) and back.metadata['barrier_force_cfc'] == '60'
     assert [p.name for p in path.parent.iterdir()] == ['test.csv']  # temp file renamed away
     no_crush = AcdData(back.t_s, back.accel_mps2, None, 10.0, None, {'note': 'a\nb'}, 'mem')
     write_acd_csv(path, no_crush)  # overwrite in place
@@ -225,6 +229,28 @@ def test_csv_round_trip_is_exact(tmp_path, bundled_acd):
     assert again.metadata['note'] == 'a b'
     with pytest.raises(InputError, match=r'missing[/\\]x\.csv: cannot write'):
         write_acd_csv(tmp_path / 'missing' / 'x.csv', no_crush)
+
+
+def test_csv_force_and_engine_columns(tmp_path):
+    rows = good_rows()
+    force = np.where(rows[:, 1] < 0, 1500.0 * rows[:, 1] * G0, 0.0)  # pushes back: negative
+    engine = np.where(rows[:, 0] < 0.15, 1.3 * rows[:, 1], np.nan)  # stops at 150 ms
+    table = np.column_stack([rows, force, engine])
+    path = write(tmp_path, csv_text(table, 'time_s,accel_g,deformation_m,barrier_force_N,'
+                                           'engine_accel_mps2'))
+    acd = read_acd_csv(path)
+    assert np.allclose(acd.barrier_force_N, force, rtol=1e-5)
+    assert np.isnan(acd.engine_accel_mps2[rows[:, 0] >= 0.15]).all()
+    flipped = write(tmp_path, csv_text(np.column_stack([rows, -force]),
+                                       'time_s,accel_g,deformation_m,barrier_force_N'), 'f.csv')
+    with pytest.raises(InputError, match=r"f\.csv: barrier_force_N peaks at \+2\.942e\+05 N: "
+                                         r'the barrier pushes the car rearwards'):
+        read_acd_csv(flipped)
+    inf = write(tmp_path, csv_text(np.column_stack([rows, np.where(rows[:, 0] > 0.05, np.inf,
+                                                                   force)]),
+                                   'time_s,accel_g,deformation_m,barrier_force_N'), 'i.csv')
+    with pytest.raises(InputError, match="column 'barrier_force_N': inf is not a finite"):
+        read_acd_csv(inf)
 
 
 def replace_cell(text, line, column, value):

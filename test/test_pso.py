@@ -1,12 +1,15 @@
-"""Tests of the global-best PSO (mkm_ros.fitting.pso)."""
+"""Tests of the global-best PSO (mkm_ros.fitting.pso), its search space (fitting.space) and
+the least-squares polish (fitting.polish) on analytic objectives."""
 import dataclasses
 
 import numpy as np
 import pytest
 
 from mkm_ros.errors import InputError
+from mkm_ros.fitting.polish import least_squares_polish, pick_starts
 from mkm_ros.fitting.pso import (CONSTRICTION_C, CONSTRICTION_INERTIA, PsoOptions, Swarm,
                                  pso_minimize)
+from mkm_ros.fitting.space import SearchSpace
 
 SHIFT = np.array([1.3, -0.7, 2.1, 0.4, -2.2])  # optimum off-centre so the box centre does not win
 
@@ -278,3 +281,51 @@ def test_boundary_handling_keeps_particles_in_the_box(boundary):
     else:  # mirrored particles approach the wall but seldom land on it
         np.testing.assert_allclose([np.log10(r.x[0]) / 4, (r.x[1] + 1) / 2], 1.0, atol=0.05)
         assert r.x[0] < 1e4 and r.x[1] < 1.0
+
+
+# --- the shared search space and the polish ------------------------------------------------
+
+def test_search_space_round_trip_and_bounds():
+    space = SearchSpace.of([1e2, -1.0], [1e6, 3.0], [True, False])
+    x = np.array([[1e2, -1.0], [3.3e4, 0.25], [1e6, 3.0]])
+    z = space.to_search(x)
+    assert np.allclose(z[:, 0], [2.0, np.log10(3.3e4), 6.0]) and np.array_equal(z[:, 1], x[:, 1])
+    back = space.to_original(z)
+    assert np.all(back >= space.lower) and np.all(back <= space.upper)
+    assert np.allclose(back, x, rtol=1e-14)
+    assert space.on_bound(x[0]).all() and not space.on_bound(x[1]).any()
+    swarm = Swarm(space.lower, space.upper, PsoOptions(particles=5, iterations=2,
+                                                       log_space=(True, False)))
+    assert np.array_equal(swarm.space.log, space.log)
+
+
+def test_result_carries_every_personal_best():
+    res = pso_minimize(sphere, -np.ones(3), np.ones(3), PsoOptions(particles=9, iterations=6))
+    assert res.population_x.shape == (9, 3) and res.population_fun.shape == (9,)
+    assert res.fun == res.population_fun.min()
+    assert np.allclose(sphere(res.population_x), res.population_fun)
+
+
+def test_polish_starts_are_the_best_distinct_points():
+    space = SearchSpace.of([0.0, 0.0], [1.0, 1.0])
+    x = np.array([[0.5, 0.5], [0.51, 0.5], [0.9, 0.1], [0.2, 0.2], [0.3, 0.8]])
+    f = np.array([1.0, 1.1, 2.0, np.inf, 3.0])
+    starts = pick_starts(x, f, space, 3, min_distance=0.05)
+    assert np.array_equal(starts, x[[0, 2, 4]])  # 1 is too close to 0, 3 is not finite
+
+
+def test_least_squares_polish_batches_the_jacobian_and_respects_bounds():
+    calls = []
+    target = np.array([2.0e4, 0.7])  # a least-squares minimum inside the box
+
+    def residuals(X):
+        calls.append(len(X))
+        return np.column_stack([np.log10(X[:, 0] / target[0]), X[:, 1] - target[1],
+                                0.1 * (X[:, 1] - target[1]) ** 2])
+    space = SearchSpace.of([1e2, 0.0], [1e6, 0.6], [True, False])  # x2 minimum outside: bound
+    res = least_squares_polish(residuals, space, [[1e5, 0.1], [3e2, 0.5]])
+    assert res.x[0] == pytest.approx(target[0], rel=1e-6) and res.x[1] == pytest.approx(0.6)
+    assert res.fun <= res.start_funs.min() and res.fun == pytest.approx(np.hypot(0.1, 1e-3))
+    assert set(calls) == {1, 2}  # one set per trial point, the whole Jacobian in one batch
+    assert res.nfev == sum(calls) and res.batches == len(calls)
+    assert res.jac.shape == (3, 2) and res.jac[0, 0] == pytest.approx(1.0, rel=1e-3)

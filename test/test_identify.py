@@ -1,0 +1,70 @@
+"""Identifiability: predicted uncertainties against the spread of refits over noise seeds, and
+the rule that names undetermined parameters. Data from test/kelvin_truth.py (blind)."""
+import numpy as np
+import pytest
+
+from kelvin_truth import ar1_noise, two_mass_barrier
+from mkm_ros.config import load_settings
+from mkm_ros.data.acd import AcdData
+from mkm_ros.fitting.identify import effective_n, identify, identify_fit
+from mkm_ros.fitting.polish import PolishOptions, least_squares_polish
+from mkm_ros.fitting.problem import build_problem
+from mkm_ros.fitting.space import SearchSpace
+
+M_BODY, M_FRONT, K_TRUE, C_TRUE, V0 = 1380.0, 260.0, 9.2e5, 2.6e4, 14.1
+RHO, NOISE = 0.8, 0.04  # AR(1) noise: lag-1 correlation, std as a fraction of the peak
+
+
+def _problem(accel, t, x):
+    acd = AcdData(t, accel, x, V0, M_BODY + M_FRONT, {}, 'noisy two-mass truth')
+    return build_problem(load_settings(None, {
+        'model.preset': 'two_mass', 'model.masses_kg': [M_BODY, M_FRONT],
+        'model.scale_to_test_mass': False, 'k1': K_TRUE, 'c1': C_TRUE}), acd)
+
+
+def test_predicted_uncertainty_matches_the_spread_over_noise_seeds():
+    t, a, x, _ = two_mass_barrier(M_BODY, M_FRONT, K_TRUE, C_TRUE, V0, 0.12, 1e-3)
+    truth = np.array([[K_TRUE, C_TRUE]])
+    estimates, sigmas, rhos = [], [], []
+    for seed in range(14):
+        noise = ar1_noise(np.random.default_rng(seed), t.size, NOISE * np.abs(a).max(), RHO)
+        problem = _problem(a + noise, t, x)
+        pol = least_squares_polish(problem.residuals, problem.space, truth,
+                                   PolishOptions(max_iterations=40))
+        ident = identify_fit(problem, pol)
+        estimates.append(np.log10(pol.x))
+        sigmas.append([p.sigma_z for p in ident.parameters])
+        rhos.append(ident.rho1['body_accel'])
+        assert ident.undetermined == []
+    spread = np.std(estimates, axis=0, ddof=1)
+    predicted = np.sqrt(np.mean(np.square(sigmas), axis=0))
+    assert np.mean(rhos) == pytest.approx(RHO, abs=0.1)  # the residual is the noise
+    assert np.all(spread / predicted > 0.55) and np.all(spread / predicted < 1.8), \
+        (spread, predicted)
+    # without the N_eff correction the prediction would be sqrt((1+rho)/(1-rho)) = 3x too small
+    assert np.all(spread / (predicted / 3.0) > 1.8)
+
+
+def test_unseen_and_bounded_parameters_are_named_undetermined():
+    rng = np.random.default_rng(1)
+    jac = np.column_stack([rng.normal(size=200), np.zeros(200), rng.normal(size=200)])
+    residual = rng.normal(scale=0.01, size=200)
+    space = SearchSpace.of([1e3, 1e3, 1.0], [1e7, 1e7, 5.0], [True, True, False])
+    x = np.array([1e5, 1e5, 5.0])  # the third sits on its upper bound
+    ident = identify(jac, residual, x, space, ['seen', 'unseen', 'linear'],
+                     {'body_accel': slice(0, 200)})
+    seen, unseen, linear = ident.parameters
+    assert seen.determined and seen.width_decades < 0.01
+    assert not unseen.determined and unseen.width_decades > 100
+    assert not linear.determined and linear.on_bound and 'bound' in linear.reason
+    assert ident.undetermined == ['unseen', 'linear']
+    assert ident.to_json()['count_undetermined'] == 2
+
+
+def test_effective_sample_size_of_white_and_correlated_residuals():
+    rng = np.random.default_rng(3)
+    n_white, rho_white = effective_n(rng.normal(size=4000))
+    assert rho_white < 0.05 and n_white > 3600
+    n_red, rho_red = effective_n(ar1_noise(rng, 4000, 1.0, 0.9))
+    assert rho_red == pytest.approx(0.9, abs=0.03)
+    assert n_red == pytest.approx(4000 * 0.1 / 1.9, rel=0.3)
