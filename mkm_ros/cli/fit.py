@@ -55,13 +55,18 @@ def _overrides(args) -> None:
         args.set.append(f'objective.weights.{name.strip()}={value}')
 
 
-def _plot_names(problem, model: str) -> tuple[str, ...]:
+def _plot_names(settings, model: str) -> tuple[str, ...]:
+    """The plots known before the data are read (outputs are checked before any work)."""
     names = ANCHOR_PLOTS if model == 'bilinear' else PLOTS
-    if problem.scenario.kind == 'barrier' and 'barrier_force' in problem.target.signals:
-        names += ('force_crush',)
-    if model == 'chain' and problem.polish.method == 'none':
+    if model == 'chain' and settings['polish.method'] == 'none':
         names = tuple(n for n in names if n != 'identifiability')
     return names
+
+
+def _has_force_crush(problem) -> bool:
+    tg = problem.target
+    return (problem.scenario.kind == 'barrier' and 'barrier_force' in tg.signals
+            and tg.deformation_m is not None)
 
 
 def _force_crush(problem, model_force, model_crush, label: str):
@@ -69,8 +74,6 @@ def _force_crush(problem, model_force, model_crush, label: str):
     sig = tg.signals['barrier_force']
     m = sig.mask
     crush = tg.deformation_m
-    if crush is None:
-        return None
     return force_crush_figure((crush[m], sig.data[m], 'NHTSA test (measured)'),
                               (model_crush[m], model_force[m], label),
                               title='Force-crush: barrier force against body travel')
@@ -121,11 +124,14 @@ def run(args) -> int:
     out = outputs_from_args(args, settings)
     json_path = out.claim(args.json, '--json') if args.json else None
     stem = plot_stem(out, args, json_path, 'fit')
-    problem = problem_from_args(args, settings)
-    names = _plot_names(problem, args.model)
+    names = _plot_names(settings, args.model)
     if stem is not None:
         for kind in names:
             out.claim(stem.with_name(f'{stem.name}_{kind}.png'), '--plots', create_folders=True)
+    problem = problem_from_args(args, settings)
+    if stem is not None and _has_force_crush(problem):  # needs the data: checked before the fit
+        names += ('force_crush',)
+        out.claim(stem.with_name(f'{stem.name}_force_crush.png'), '--plots', create_folders=True)
     if args.model == 'bilinear':
         anchor = fit_anchor(problem)
         print('\n'.join(anchor_lines(anchor)))

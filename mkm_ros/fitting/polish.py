@@ -34,14 +34,16 @@ class PolishOptions:
     max_iterations: residual evaluations per start (scipy's max_nfev; one Jacobian batch per
         accepted step on top).
     diff_step: finite-difference step, as a fraction of each search range (log10 decades for
-        k and c): 1e-3 of 4 decades is a 0.9 % change, well above the kernel's event
-        quantisation (contacts located to 1/1024 of a step) and below the curvature scale.
+        k and c): 1e-4 of 4 decades is a 0.09 % change. It moves a contact change by several
+        times the kernel's event quantisation (1/1024 of a step), so the differences see the
+        response move, and is far below the curvature scale (1e-3 and 1e-5 end within 1e-4
+        m/s² of it on the bundled test).
     """
 
     method: str = 'lsq'
     starts: int = 4
     max_iterations: int = 60
-    diff_step: float = 1e-3
+    diff_step: float = 1e-4
     min_distance: float = 0.05
 
     def __post_init__(self):
