@@ -38,7 +38,7 @@ def identifiability_figure(cases: dict) -> Figure:
     hatched bars: undetermined (wider than a decade or on a bound)."""
     labels = list(cases)
     names = [p.name for p in cases[labels[0]].parameters]
-    fig = Figure(figsize=(9, 0.35 * len(names) * len(labels) + 1.6))
+    fig = Figure(figsize=(8, 0.17 * len(names) * len(labels) + 2.2))
     ax = fig.subplots()
     height = 0.8 / len(labels)
     y = np.arange(len(names))
@@ -55,7 +55,9 @@ def identifiability_figure(cases: dict) -> Figure:
     ax.set_yticks(y + 0.4 - height / 2, names)
     ax.invert_yaxis()
     ax.set(xlabel=f'95 % interval width [decades] (clipped at {SHOWN_DECADES:g}; dashed: the '
-                  'one-decade rule)', title='Which parameters do the data determine?')
-    ax.legend(loc='lower right')
+                  'one-decade rule)')
+    ax.set_xlim(0, SHOWN_DECADES * 1.02)
+    ax.legend(loc='lower center', bbox_to_anchor=(0.5, 1.0), fontsize='small',
+              title='Which parameters do the data determine? (hatched: undetermined)')
     fig.tight_layout()
     return fig
