@@ -14,13 +14,21 @@
       dt_s: 0.001                # 1 kHz output
     objective:
       window_end_s: 0.0          # 0 = whole ACD record after contact
-      deformation_weight: 0.0    # error = RMSE of body acceleration only
+      deformation_weight: 0.0    # weight of the crush (normalised like the signals below)
+      weights:                   # each signal normalised by its data RMS; error in m/s²
+        body_accel: 1.0          # m1 vs the body accelerometers (the error is expressed in it)
+        barrier_force: 0.0       # barrier scenario: sum m_i a_i vs the summed load cells
+        engine_accel: 0.0        # the engine mass (mkm7: m4) vs the engine accelerometers
     bounds:                      # wide enough for real barrier tests, searched in log space
       k_min: [10000.0]
       k_max: [1.0e+08]
       c_min: [100.0]
       c_max: [1000000.0]
       log_space: true
+    polish:                      # after the PSO: bounded least squares in log space
+      method: lsq                # 'none' = the paper's PSO alone (mkm study uses it)
+      starts: 4                  # the swarm best + 3 other good distinct particles
+      max_iterations: 60         # residual evaluations per start
     pso:                         # the paper's settings
       particles: 40
       iterations: 80
