@@ -39,8 +39,8 @@ SIGNALS = ('body_accel', 'barrier_force', 'engine_accel', 'deformation')
 UNITS = {'body_accel': 'm/s²', 'barrier_force': 'N', 'engine_accel': 'm/s²', 'deformation': 'm'}
 CFC_KEYS = {'body_accel': 'accel_cfc', 'barrier_force': 'barrier_force_cfc',
             'engine_accel': 'engine_accel_cfc'}
-# the engine mass of each preset (0-based index into the chain, rear first)
-ENGINE_MASS = {'mkm7': 3, 'two_mass': 1}
+# the engine mass of each preset: (masses of the preset, 0-based index of the engine mass)
+ENGINE_MASS = {'mkm7': (7, 3), 'two_mass': (2, 1)}
 
 
 @dataclass(frozen=True)
@@ -76,9 +76,9 @@ def model_cfc(cfc_text, dt_s: float) -> int | None:
 
 
 def engine_index(chain, override: int = 0) -> int | None:
-    """0-based index of the engine mass: ``override`` (1-based, 0 = automatic), else the
-    preset's (mkm7 m4 engine_and_mount, two_mass m2 front_structure), else a mass named
-    'engine...', else None."""
+    """0-based index of the engine mass: ``override`` (1-based, 0 = automatic), else a mass
+    named 'engine...' (mkm7: m4 engine_and_mount), else the preset's when the chain has the
+    preset's masses (two_mass: m2 front_structure, which holds the engine), else None."""
     if override:
         if not 1 <= override <= chain.n_masses:
             raise InputError(f'model.engine_mass: m{override} is not a mass of the '
@@ -87,9 +87,8 @@ def engine_index(chain, override: int = 0) -> int | None:
     for i, name in enumerate(chain.names):
         if 'engine' in name:
             return i
-    if chain.preset in ENGINE_MASS and chain.n_masses > ENGINE_MASS[chain.preset]:
-        return ENGINE_MASS[chain.preset]
-    return None
+    count, index = ENGINE_MASS.get(chain.preset, (0, None))
+    return index if chain.n_masses == count else None
 
 
 @dataclass(frozen=True)
