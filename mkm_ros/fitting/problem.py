@@ -129,16 +129,18 @@ class FitProblem:
     pso: PsoOptions
     deformation_weight: float = 0.0
     notes: list[str] = field(default_factory=list)
-    objective: Objective | None = None
+    weights: dict | None = None  # {signal: w}; None = body_accel 1 (+ deformation_weight)
+    engine_mass: int = 0  # 1-based engine mass for engine_accel, 0 = the preset's
     polish: PolishOptions = PolishOptions()
+    objective: Objective = field(init=False, repr=False)
 
     def __post_init__(self):
-        if self.objective is None:  # body acceleration (and deformation when weighted)
-            weights = {'body_accel': 1.0}
-            if self.deformation_weight > 0:
-                weights['deformation'] = self.deformation_weight
-            self.objective = build_objective(self.target, weights, self.chain,
-                                             self.scenario.kind, self.scenario.dt_s)
+        # derived here, so dataclasses.replace(problem, chain=..., target=...) stays consistent
+        weights = dict(self.weights or {'body_accel': 1.0})
+        if self.deformation_weight > 0:
+            weights['deformation'] = self.deformation_weight
+        self.objective = build_objective(self.target, weights, self.chain, self.scenario.kind,
+                                         self.scenario.dt_s, self.engine_mass)
 
     @property
     def names(self) -> list[str]:
@@ -235,9 +237,8 @@ def build_problem(settings: Settings, acd: AcdData) -> FitProblem:
                      log_space=(bool(settings['bounds.log_space']),) * (2 * e))
     weights = {name: settings[f'objective.weights.{name}']
                for name in ('body_accel', 'barrier_force', 'engine_accel')}
-    weights['deformation'] = settings['objective.deformation_weight']
-    objective = build_objective(target, weights, chain, kind, dt, settings['model.engine_mass'])
     polish = PolishOptions(method=settings['polish.method'], starts=settings['polish.starts'],
                            max_iterations=settings['polish.max_iterations'])
     return FitProblem(chain, scenario, target, acd, lower, upper, x_init, pso,
-                      settings['objective.deformation_weight'], notes, objective, polish)
+                      settings['objective.deformation_weight'], notes, weights,
+                      settings['model.engine_mass'], polish)
