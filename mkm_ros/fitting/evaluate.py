@@ -88,7 +88,14 @@ def metrics_of(objective: Objective, target, kind: str, v0_mps: float, dt_s: flo
 
 
 def evaluate(problem, sim, index: int = 0) -> dict:
-    """Every reported figure for parameter set ``index`` of a chain response ``sim``."""
+    """Every reported figure for parameter set ``index`` of a chain response ``sim``.
+
+    A response known only by its ``body_accel_mps2`` and ``deformation_m`` (P, T) (a ROS
+    simulator's reply) gets the body-only figures of ``response_metrics``.
+    """
+    if getattr(sim, 'a', None) is None:
+        return response_metrics(problem.target, problem.v0_mps, problem.scenario.dt_s,
+                                sim.body_accel_mps2[index], sim.deformation_m[index])
     return metrics_of(problem.objective, problem.target, problem.scenario.kind, problem.v0_mps,
                       problem.scenario.dt_s, sim.a[index], sim.deformation_m[index],
                       bool(sim.stable[index]))
