@@ -12,6 +12,7 @@
    - naive: scipy.optimize.minimize(Nelder-Mead) on the scalar error from the swarm's best,
      one simulation per call, 2000 calls.
    Printed: wall time, error reached, simulations (calls), and the ratios.
+Also printed: the time to load the bundled test (its 174 barrier load-cell files).
 Run: .venv/bin/python benchmarks/bench_fit.py [--repeat 3]
 """
 from __future__ import annotations
@@ -79,7 +80,9 @@ def main() -> None:
     ap.add_argument('--repeat', type=int, default=3)
     args = ap.parse_args()
     warnings.simplefilter('ignore', BoundWarning)
-    acd = load_acd()
+    t_load, acd = timed(load_acd, args.repeat)
+    print(f'bundled test loaded in {t_load:.3f} s (EV5 header, 4 body, 2 engine and '
+          f'{acd.metadata.get("barrier_channels", 0)} barrier load-cell channels)')
     body = build_problem(load_settings(default_config_path()), acd)
     multi = build_problem(load_settings(default_config_path(), MULTI), acd)
     print(f'budget: Np={body.pso.particles}, Ni={body.pso.iterations}, {body.lower.size} '

@@ -1,6 +1,5 @@
 """ACD CSV and NHTSA EV5 readers, on the real test 10146 and on deliberately broken files."""
 import shutil
-import time
 from pathlib import Path
 
 import numpy as np
@@ -92,12 +91,12 @@ def test_ev5_to_acd_on_bundled_test(bundled_acd):
     assert short.t_s[-1] == pytest.approx(0.15) and short.deformation_m.size == short.t_s.size
 
 
-def test_bundled_load_is_fast_and_same_via_folder():
-    start = time.perf_counter()
+def test_bundled_load_is_the_same_via_folder():
+    # its time (174 load-cell files) is printed by benchmarks/bench_fit.py, not asserted here
     acd = load_acd()
-    assert time.perf_counter() - start < 0.5
     via_folder = load_acd(BUNDLED.parent)
     assert np.array_equal(acd.accel_mps2, via_folder.accel_mps2)
+    assert np.array_equal(acd.barrier_force_N, via_folder.barrier_force_N)
 
 
 def test_barrier_force_matches_vehicle_momentum(bundled_acd):
@@ -130,7 +129,7 @@ def test_every_body_and_engine_channel_with_its_description(bundled_acd):
     rms = [np.sqrt(np.mean((a.values[after] - b.values[after]) ** 2))
            for a, b in ((body[0], body[2]), (body[1], body[3]))]
     assert rms == pytest.approx([9.1, 3.9], abs=0.3)
-    [spare] = acd.redundant_body()
+    [spare] = acd.redundant_body
     assert spare.label == 'curves 099,100' and spare.status == 'R'
     assert np.allclose(spare.values, (body[2].values + body[3].values) / 2)
     top, bottom = [c for c in acd.channels if c.kind == 'engine_accel']

@@ -112,7 +112,7 @@ def in_process_fit(particles, iterations):
     problem = build_problem(settings, load_acd(None))
     with warnings.catch_warnings():
         warnings.simplefilter('ignore')  # parameters on their bounds: expected at tiny budgets
-        return problem, fit(problem)
+        return problem, fit(problem, polish='none')  # the node has no polish yet (ros-nodes)
 
 
 def assert_same_fit(result: dict, reference):

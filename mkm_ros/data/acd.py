@@ -70,7 +70,7 @@ class AcdData:
             if getattr(self, name) is not None:
                 setattr(self, name, np.asarray(getattr(self, name), dtype=float))
                 shapes.add(getattr(self, name).shape)
-        shapes.update(ch.values.shape for ch in self.channels)
+        shapes.update(a.shape for ch in self.channels for a in (ch.t_s, ch.values))
         if len(shapes) != 1 or self.t_s.ndim != 1:
             raise InputError(f'{self.source}: time, accel, deformation and the other signals '
                              f'must be 1-D arrays of one length, got shapes {sorted(shapes)}')
@@ -80,6 +80,7 @@ class AcdData:
         """The individual body accelerometers (primary and redundant) behind accel_mps2."""
         return [ch for ch in self.channels if ch.kind == 'body_accel']
 
+    @property
     def redundant_body(self) -> list[Signal]:
         """Estimates of the same quantity as accel_mps2 from the redundant body sensors.
 
@@ -95,7 +96,7 @@ class AcdData:
         out = []
         for j in range(min((len(v) for v in spares.values()), default=0)):
             group = [spares[p.location][j] for p in primaries]
-            out.append(Signal('body_accel', np.mean([g.values for g in group], axis=0),
+            out.append(Signal('body_accel', self.t_s, np.mean([g.values for g in group], axis=0),
                               group[0].unit, group[0].cfc,
                               tuple(g.channels[0] for g in group),
                               ','.join(g.location for g in group), 'R',

@@ -68,7 +68,7 @@ def on_grid(test, ch, t_grid: np.ndarray, cfc: int, kind: str) -> Signal:
     values = np.full(t_grid.size, np.nan)
     values[idx] = y
     unit = 'N' if kind == 'barrier_force' else 'm/s²'
-    return Signal(kind, values, unit, cfc, (ch.curve,), ch.location, ch.status or 'P',
+    return Signal(kind, t_grid, values, unit, cfc, (ch.curve,), ch.location, ch.status or 'P',
                   ch.description)
 
 
@@ -133,7 +133,8 @@ def barrier_signal(test, t_grid: np.ndarray) -> Signal | None:
     dt = float(np.median(np.diff(t_ref)))
     force = cfc_filter(total, dt, BARRIER_CFC, name=f'{test.path} barrier Fx')
     values = np.interp(t_grid, t_ref, force, left=np.nan, right=np.nan)
-    return Signal('barrier_force', values, 'N', BARRIER_CFC, tuple(ch.curve for ch in fx),
+    return Signal('barrier_force', t_grid, values, 'N', BARRIER_CFC,
+                  tuple(ch.curve for ch in fx),
                   'BARRIER', 'P', f'sum of {len(fx)} barrier load cells Fx')
 
 

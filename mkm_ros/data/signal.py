@@ -16,16 +16,18 @@ SAE_X = 'SAE X forward: negative while the car decelerates / is pushed rearwards
 
 @dataclass(frozen=True)
 class Signal:
-    """One channel (or a sum of channels) on the AcdData time grid ``t_s``.
+    """One channel (or a sum of channels) on the AcdData time grid.
 
-    kind: 'body_accel', 'engine_accel' or 'barrier_force'. values: (T,) in ``unit`` (m/s² or
-    N), NaN where the channel has no valid data (e.g. an accelerometer that failed mid-test).
+    kind: 'body_accel', 'engine_accel' or 'barrier_force'. t_s: (T,) s, the AcdData's grid.
+    values: (T,) in ``unit`` (m/s² or N), NaN where the channel has no valid data (e.g. an
+    accelerometer that failed mid-test).
     cfc: SAE J211 class the values were filtered with (None: raw). channels: source channel
     (curve) numbers. location: sensor attachment code (e.g. FLLR); status: 'P' primary or 'R'
     redundant; description: the source's own text. Bias (pre-trigger mean) removed.
     """
 
     kind: str
+    t_s: np.ndarray
     values: np.ndarray
     unit: str
     cfc: int | None
@@ -56,7 +58,8 @@ class Signal:
 
     def select(self, keep: np.ndarray) -> 'Signal':
         """The same channel on a subset of the samples."""
-        return Signal(self.kind, self.values[keep], self.unit, self.cfc, self.channels,
+        return Signal(self.kind, self.t_s[keep], self.values[keep], self.unit, self.cfc,
+                      self.channels,
                       self.location, self.status, self.description, self.sign)
 
     def describe(self) -> dict:
