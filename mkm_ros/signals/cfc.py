@@ -3,6 +3,7 @@
 Signals are sampled on one time grid t_s [s] with t = 0 at first contact. Accelerations follow
 SAE sign: X forward, so a frontal impact gives a NEGATIVE body acceleration while the car slows.
 """
+import functools
 from typing import NamedTuple
 
 import numpy as np
@@ -59,25 +60,33 @@ def cfc_filter(x, dt_s: float, cfc: int, *, name: str = 'signal') -> np.ndarray:
         raise InputError(f'{name}: contains NaN or inf samples')
     if x.size == 0:  # an empty batch of rows
         return x.copy()
-    b, a = j211_coefficients(dt_s, cfc)
+    b, a, zi = _filter_constants(float(dt_s), cfc)
     n = x.shape[-1]
     m = min(n - 1, int(np.ceil(2.0 / (cfc * dt_s))))
     rows = x.reshape(-1, n)
     # point-mirrored margins: 2·x[0] - x[m..1] before, 2·x[-1] - x[-2..-m-1] after
     padded = np.concatenate((2.0 * rows[:, :1] - rows[:, m:0:-1], rows,
                              2.0 * rows[:, -1:] - rows[:, -2:-m - 2:-1]), axis=1)
-    y = _two_pole(b, a, _two_pole(b, a, padded)[:, ::-1])[:, ::-1]
+    y = _two_pole(b, a, zi, _two_pole(b, a, zi, padded)[:, ::-1])[:, ::-1]
     return y[:, m:m + n].reshape(x.shape)
 
 
-def _two_pole(b, a, rows: np.ndarray) -> np.ndarray:
+@functools.lru_cache(maxsize=32)
+def _filter_constants(dt_s: float, cfc: int) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """(b, a, zi): the J211 coefficients and lfilter's unit-step steady state (a fit filters
+    the same grid thousands of times)."""
+    b, a = j211_coefficients(dt_s, cfc)
+    return b, a, lfilter_zi(b, a)
+
+
+def _two_pole(b, a, zi, rows: np.ndarray) -> np.ndarray:
     """Run the J211 recursion along axis 1 of rows, starting from the DC steady state.
 
     scipy's lfilter, the whole batch in one call; each row is filtered on its own, so a
     response gets the same bits alone or inside any batch.
     """
-    zi = lfilter_zi(b, a)[None, :] * rows[:, :1]  # steady state for a constant input: no step
-    return lfilter(b, a, rows, axis=1, zi=zi)[0]
+    # steady state for a constant input equal to the first sample: no start-up step
+    return lfilter(b, a, rows, axis=1, zi=zi[None, :] * rows[:, :1])[0]
 
 
 def filter_model_pulse(accel, dt_s: float, cfc: int) -> np.ndarray:
