@@ -12,25 +12,29 @@ from mkm_ros.config import default_config_path, load_settings
 from mkm_ros.data.load import load_acd
 from mkm_ros.fitting.fit import evaluate
 from mkm_ros.fitting.problem import build_problem
-from mkm_ros.logging.mcap_io import McapRecorder
+from mkm_ros.logging.recorder import McapRecorder
 
 
-def _record(path, problem, runs):
-    """Write runs the way the simulator publishes them: start event, one JointState a sample, end."""
+def _record(path, problem, runs, bench_ids=None):
+    """Write runs as the simulator publishes them: start event, one JointState a sample, end."""
     t_ns = 1_000_000_000
     with McapRecorder(path) as rec:
-        for run_id, kind, x in runs:
+        for k, (run_id, kind, x) in enumerate(runs):
             sim = problem.simulate(x)
             params = problem.parameters(x)
             start = {'run_id': run_id, 'event': 'start', 'kind': kind, 'stamp_s': 0.0,
-                     'parameters': params, 'n_samples': int(sim.t_s.size), 'dt_s': problem.scenario.dt_s}
+                     'parameters': params, 'n_samples': int(sim.t_s.size),
+                     'dt_s': problem.scenario.dt_s}
+            if bench_ids:
+                start['bench_id'] = bench_ids[k]
             rec.write('/simulator/run_event', 'std_msgs/msg/String',
                       serialize_message(String(data=json.dumps(start))), t_ns, t_ns)
             for i, t in enumerate(sim.t_s):
                 t_ns += 1_000_000
                 msg = JointState(name=list(problem.chain.names), position=sim.x[0, i].tolist(),
                                  velocity=sim.v[0, i].tolist(), effort=sim.a[0, i].tolist())
-                msg.header.stamp.sec, msg.header.stamp.nanosec = divmod(int(round(t * 1e9)), 10 ** 9)
+                msg.header.stamp.sec, msg.header.stamp.nanosec = divmod(int(round(t * 1e9)),
+                                                                        10 ** 9)
                 rec.write('/simulator/mass_states', 'sensor_msgs/msg/JointState',
                           serialize_message(msg), t_ns, t_ns)
             t_ns += 1_000_000
@@ -64,7 +68,7 @@ def test_compare_reports_the_recorded_runs_like_fit(tmp_path, capsys):
 
 def test_compare_bad_inputs(tmp_path, capsys):
     assert main(['compare', str(tmp_path / 'none.mcap')]) == 2
-    assert 'none.mcap: file not found' in capsys.readouterr().err
+    assert 'none.mcap: cannot open (No such file or directory)' in capsys.readouterr().err
     problem = build_problem(load_settings(default_config_path()), load_acd(None))
     mcap = tmp_path / 'evals.mcap'
     _record(mcap, problem, [('r1', 'evaluation', problem.x_init)])
@@ -72,3 +76,53 @@ def test_compare_bad_inputs(tmp_path, capsys):
     assert 'no recorded final/baseline/extended run' in capsys.readouterr().err
     assert main(['compare', str(mcap), '--run', 'zzz']) == 2
     assert 'no run zzz' in capsys.readouterr().err
+
+
+def one_error_line(capsys) -> str:
+    err = capsys.readouterr().err
+    assert err.startswith('mkm: error: ') and err.count('\n') == 1 and 'Traceback' not in err
+    return err
+
+
+def test_compare_on_a_corrupt_or_cut_recording_is_one_error_line(tmp_path, capsys):
+    problem = build_problem(load_settings(default_config_path()), load_acd(None))
+    good = tmp_path / 'good.mcap'
+    _record(good, problem, [('r1', 'final', problem.x_init)])
+    data = good.read_bytes()
+    chunk = data.index(b'zstd') + 40  # inside the first compressed chunk
+    broken = tmp_path / 'zstd.mcap'
+    broken.write_bytes(data[:chunk] + bytes(b ^ 0x5A for b in data[chunk:chunk + 64]) +
+                       data[chunk + 64:])
+    assert main(['compare', str(broken)]) == 2
+    assert 'corrupt MCAP data' in one_error_line(capsys)
+    cut = tmp_path / 'cut.mcap'
+    cut.write_bytes(data[:len(data) // 2])
+    assert main(['compare', str(cut)]) == 2
+    assert f'mkm recover {cut} OUT.mcap' in one_error_line(capsys)
+    fixed = tmp_path / 'fixed.mcap'
+    assert main(['recover', str(cut), str(fixed)]) == 0
+    assert 'recovered' in capsys.readouterr().out
+    assert main(['recover', str(cut), str(cut)]) == 2
+    assert 'is the input file' in one_error_line(capsys)
+
+
+def test_compare_never_mixes_two_benches(tmp_path, capsys):
+    problem = build_problem(load_settings(default_config_path()), load_acd(None))
+    mcap = tmp_path / 'two.mcap'
+    other = problem.x_init * 2.0
+    _record(mcap, problem, [('a1', 'final', problem.x_init), ('b1', 'final', other)],
+            bench_ids=['bench_a', 'bench_b'])
+    assert main(['compare', str(mcap)]) == 2
+    assert 'runs of 2 benches (bench_a, bench_b); choose one with --bench' in \
+        one_error_line(capsys)
+    out = tmp_path / 'b.json'
+    assert main(['compare', str(mcap), '--bench', 'bench_b', '--json', str(out)]) == 0
+    capsys.readouterr()
+    res = json.loads(out.read_text())
+    assert [(r['run_id'], r['bench_id']) for r in res['runs']] == [('b1', 'bench_b')]
+    ref = evaluate(problem, problem.simulate(other))
+    assert res['runs'][0]['metrics']['error'] == ref['error']
+    assert main(['compare', str(mcap), '--bench', 'bench_c']) == 2
+    assert 'run of bench bench_c' in one_error_line(capsys)
+    assert main(['compare', str(mcap), '--bench', 'bench_a', '--run', 'b1']) == 2
+    assert 'no run b1 of bench bench_a' in one_error_line(capsys)

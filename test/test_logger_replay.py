@@ -18,8 +18,10 @@ from sensor_msgs.msg import JointState
 from std_msgs.msg import String
 
 import rosutil
-from mkm_ros.logging import mcap_io
-from mkm_ros.nodes.interface import CLOCK_QOS, EVENT_QOS, STATE_QOS
+from mkm_ros.logging.reader import read_metadata
+from mkm_ros.logging.recorder import McapRecorder
+from mkm_ros.logging.runs import read_runs
+from mkm_ros.nodes.interface import CLOCK_QOS, EVENT_QOS, PROGRESS_QOS, RESULT_QOS, STATE_QOS
 
 STATES, EVENTS = '/simulator/mass_states', '/simulator/run_event'
 PROGRESS, RESULT = '/optimizer/progress', '/optimizer/result'
@@ -72,8 +74,8 @@ def publish_bench_traffic(node):
     pubs = {STATES: node.create_publisher(JointState, STATES, STATE_QOS),
             EVENTS: node.create_publisher(String, EVENTS, EVENT_QOS),
             '/clock': node.create_publisher(Clock, '/clock', CLOCK_QOS),
-            PROGRESS: node.create_publisher(String, PROGRESS, STATE_QOS),
-            RESULT: node.create_publisher(String, RESULT, EVENT_QOS)}
+            PROGRESS: node.create_publisher(String, PROGRESS, PROGRESS_QOS),
+            RESULT: node.create_publisher(String, RESULT, RESULT_QOS)}
     end = time.monotonic() + 20
     while time.monotonic() < end and min(p.get_subscription_count()
                                          for p in pubs.values()) < len(LOGGERS):
@@ -135,14 +137,14 @@ def test_logger_records_every_message_of_kept_runs(recordings):
         positions = [reader.deserialize(raw, c.msgtype).position[0]
                      for c, _, raw in reader.messages(connections=conns)]
     assert sorted(positions) == list(range(N_FINAL))
-    meta = mcap_io.read_metadata(files[0])
+    meta = read_metadata(files[0])
     assert meta['mkm_ros.logger']['package_version'] == '0.1.0'
     assert meta['mkm_ros.logger']['record_evaluations'] == 'false'
     run = meta['mkm_ros.run.final1']
     assert run['kind'] == 'final' and run['acd_source'] == 'nhtsa_v10146'
     assert json.loads(run['parameters']) == {'k1_Npm': 2.0e6}
     assert 'mkm_ros.run.eval1' not in meta
-    runs = mcap_io.read_runs(files[0])
+    runs = read_runs(files[0])
     assert [(r.run_id, r.kind, r.x.shape) for r in runs] == [('final1', 'final', (N_FINAL, 7))]
     assert np.allclose(runs[0].a[:, 0], -9.81 * np.arange(N_FINAL))
     assert np.allclose(runs[0].t_s, np.arange(N_FINAL) * DT_NS * 1e-9)
@@ -152,7 +154,7 @@ def test_logger_keeps_evaluations_when_asked_and_splits_per_run(recordings):
     code, files, log = recordings['all']
     assert code == 0 and len(files) == 1, log
     assert counts(files[0])[STATES] == N_FINAL + N_EVAL and counts(files[0])[EVENTS] == 4
-    runs = mcap_io.read_runs(files[0])
+    runs = read_runs(files[0])
     assert [(r.run_id, r.x.shape[0]) for r in runs] == [('eval1', N_EVAL), ('final1', N_FINAL)]
     code, files, log = recordings['split']
     assert code == 0, log
@@ -160,7 +162,7 @@ def test_logger_keeps_evaluations_when_asked_and_splits_per_run(recordings):
     assert sorted(by_suffix) == ['final1', 'session'], log
     assert counts(by_suffix['final1']) == {EVENTS: 2, STATES: N_FINAL}
     assert counts(by_suffix['session']) == {'/clock': 10, PROGRESS: 1, RESULT: 1}
-    assert 'mkm_ros.run.final1' in mcap_io.read_metadata(by_suffix['final1'])
+    assert 'mkm_ros.run.final1' in read_metadata(by_suffix['final1'])
 
 
 def received_on(node, executor, topics: dict, run) -> dict[str, list[float]]:
@@ -184,9 +186,9 @@ def test_replay_republishes_every_recorded_message(ros, recordings, tmp_path):
 
     def run(got):
         proc = rosutil.start_node('mkm_ros.nodes.replay',
-                                  ['-p', 'rate:=0.0', '-p', 'min_subscribers:=2',
-                                   '-p', 'delay_s:=0.5'],
-                                  env, tmp_path / 'replay.log', args=[str(recording)])
+                                  ['-p', 'rate:=0.0', '-p', f"topics:=['{STATES}', '{EVENTS}']"],
+                                  env, tmp_path / 'replay.log',
+                                  args=[str(recording), '--wait-for-subscribers'])
         try:
             rosutil.spin_until(executor, lambda: len(got[STATES]) >= N_FINAL and
                                proc.poll() is not None, 30)
@@ -204,7 +206,7 @@ def test_replay_keeps_timing_scaled_by_rate_and_filters_topics(ros, tmp_path):
     node, executor = ros
     path = tmp_path / 'timed.mcap'
     t0 = time.time_ns()
-    with mcap_io.McapRecorder(path) as rec:
+    with McapRecorder(path) as rec:
         for k in range(11):  # 1.0 s of recorded time
             rec.write('/timed', 'std_msgs/msg/String', serialize_message(String(data=str(k))),
                       t0 + k * 100_000_000, t0)
@@ -213,8 +215,7 @@ def test_replay_keeps_timing_scaled_by_rate_and_filters_topics(ros, tmp_path):
 
     def run(got):
         proc = rosutil.start_node('mkm_ros.nodes.replay',
-                                  ['-p', 'rate:=2.0', '-p', 'min_subscribers:=1',
-                                   '-p', 'delay_s:=0.5',
+                                  ['-p', 'rate:=2.0', '-p', 'wait_for_subscribers:=true',
                                    '-p', "topics:=['/timed']"],
                                   env, tmp_path / 'replay.log', args=[str(path)])
         try:
@@ -233,7 +234,7 @@ def test_replay_keeps_timing_scaled_by_rate_and_filters_topics(ros, tmp_path):
 def test_replay_loops_until_stopped(ros, tmp_path):
     node, executor = ros
     path = tmp_path / 'short.mcap'
-    with mcap_io.McapRecorder(path) as rec:
+    with McapRecorder(path) as rec:
         for k in range(5):
             rec.write('/looped', 'std_msgs/msg/String', serialize_message(String(data=str(k))),
                       k * 1_000_000, 0)
@@ -242,7 +243,7 @@ def test_replay_loops_until_stopped(ros, tmp_path):
     def run(got):
         proc = rosutil.start_node('mkm_ros.nodes.replay',
                                   ['-p', 'loop:=true', '-p', 'rate:=1.0',
-                                   '-p', 'min_subscribers:=1', '-p', 'delay_s:=0.5'],
+                                   '-p', 'wait_for_subscribers:=true'],
                                   env, tmp_path / 'loop.log',
                                   args=[str(path)])
         try:

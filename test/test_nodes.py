@@ -267,7 +267,7 @@ def test_bench_end_to_end(tmp_path, monkeypatch):
     from rosbags.rosbag2 import Reader
     from rosbags.typesys import Stores, get_typestore
 
-    from mkm_ros.logging.mcap_io import read_metadata
+    from mkm_ros.logging.reader import read_metadata
     domain, env = ros_env(4, monkeypatch)
     out = tmp_path / 'run'
     proc = subprocess.run(
@@ -382,7 +382,7 @@ def test_bench_diagnose_end_to_end(tmp_path, monkeypatch):
     from rosbags.rosbag2 import Reader
     from rosbags.typesys import Stores, get_typestore
 
-    from mkm_ros.logging.mcap_io import read_runs
+    from mkm_ros.logging.runs import read_runs
     domain, env = ros_env(6, monkeypatch)
     out = tmp_path / 'run'
     proc = subprocess.run(

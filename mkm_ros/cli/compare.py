@@ -3,7 +3,8 @@
 Reads every run of kind final, baseline or extended (or the runs named by --run) from RUN.mcap,
 resamples each onto its own 1 kHz grid, and prints and plots the same metrics as `mkm fit`:
 error (RMSE of body acceleration, m/s²), deformation RMSE, ISO/TS 18571, crash-pulse metrics.
-Before/after runs of a diagnosis appear side by side.
+Before/after runs of a diagnosis appear side by side. Runs of two benches (bench_id in their
+run events) are never scored together: a file holding several needs --bench.
 """
 from __future__ import annotations
 
@@ -15,7 +16,7 @@ from mkm_ros.cli.common import acd_from_args, outputs_from_args, plot_stem, sett
 from mkm_ros.errors import InputError
 from mkm_ros.fitting.fit import response_metrics
 from mkm_ros.fitting.problem import Target
-from mkm_ros.logging.mcap_io import read_runs
+from mkm_ros.logging.runs import RecordedRun, read_runs
 from mkm_ros.model.simulate import crush_m
 from mkm_ros.reporting.plots import response_plot_paths, response_plots
 from mkm_ros.reporting.progress import info
@@ -33,8 +34,40 @@ def add_arguments(p) -> None:
                    help='override a config parameter')
     p.add_argument('--run', action='append', default=[], metavar='RUN_ID', dest='run_ids',
                    help='score only these run ids (default: every final/baseline/extended run)')
+    p.add_argument('--bench', metavar='BENCH_ID', help='score the runs of this bench (needed '
+                   'when the file holds runs of several)')
     p.add_argument('--json', metavar='OUT', help='write the metrics as JSON')
     p.add_argument('--plots', metavar='DIR', help='folder for PNG plots (default: beside --json)')
+
+
+def select_runs(path: str, run_ids: list[str], bench: str | None) -> list[RecordedRun]:
+    """The runs to score: those named (else every scored kind) of one bench, with samples."""
+    runs = [r for r in read_runs(path, bench_id=bench)
+            if (r.run_id in run_ids if run_ids else r.kind in SCORED_KINDS)]
+    benches = sorted({r.bench_id for r in runs})
+    if bench is None and len(benches) > 1:
+        raise InputError(f'{path}: runs of {len(benches)} benches ({", ".join(benches)}); '
+                         f'choose one with --bench')
+    where = f' of bench {bench}' if bench is not None else ''
+    if run_ids and {r.run_id for r in runs} != set(run_ids):
+        missing = sorted(set(run_ids) - {r.run_id for r in runs})
+        raise InputError(f'{path}: no run {missing[0]}{where} in the file')
+    runs = [r for r in runs if len(r.t_s) >= 10]
+    if not runs:
+        raise InputError(f'{path}: no recorded {"/".join(SCORED_KINDS)} run{where} with mass '
+                         f'states')
+    return runs
+
+
+def score_run(r: RecordedRun, acd, settings) -> tuple[dict, np.ndarray, np.ndarray, np.ndarray]:
+    """(metrics, t [s], body acceleration [m/s²], deformation [m]) of one run on its own
+    uniform grid (the start event's dt_s)."""
+    dt = float(r.start.get('dt_s') or np.median(np.diff(r.t_s)))
+    t = np.arange(0.0, r.t_s[-1] + dt / 2, dt)
+    accel = np.interp(t, r.t_s, r.a[:, 0])
+    deform = np.interp(t, r.t_s, crush_m(r.x, r.start.get('scenario_kind', 'barrier')))
+    target = Target.from_acd(acd, t, settings['objective.window_end_s'])
+    return response_metrics(target, acd.impact_speed_mps, dt, accel, deform), t, accel, deform
 
 
 def run(args) -> int:
@@ -44,32 +77,20 @@ def run(args) -> int:
     stem = plot_stem(out, args, json_path, 'compare')
     for path in response_plot_paths(stem) if stem is not None else ():
         out.claim(path, '--plots', create_folders=True)
-    if not Path(args.mcap).is_file():
-        raise InputError(f'{args.mcap}: file not found')
     acd = acd_from_args(args, settings)
-    runs = [r for r in read_runs(args.mcap)
-            if (r.run_id in args.run_ids if args.run_ids else r.kind in SCORED_KINDS)]
-    if args.run_ids and {r.run_id for r in runs} != set(args.run_ids):
-        missing = sorted(set(args.run_ids) - {r.run_id for r in runs})
-        raise InputError(f'{args.mcap}: no run {missing[0]} in the file')
-    runs = [r for r in runs if len(r.t_s) >= 10]
-    if not runs:
-        raise InputError(f'{args.mcap}: no recorded {"/".join(SCORED_KINDS)} run with mass states')
+    runs = select_runs(args.mcap, args.run_ids, args.bench)
     results, curves = [], []
     for r in runs:
-        dt = float(r.start.get('dt_s') or np.median(np.diff(r.t_s)))
-        t = np.arange(0.0, r.t_s[-1] + dt / 2, dt)
-        accel = np.interp(t, r.t_s, r.a[:, 0])
-        deform = np.interp(t, r.t_s, crush_m(r.x, r.start.get('scenario_kind', 'barrier')))
-        target = Target.from_acd(acd, t, settings['objective.window_end_s'])
-        metrics = response_metrics(target, acd.impact_speed_mps, dt, accel, deform)
+        metrics, t, accel, deform = score_run(r, acd, settings)
         label = r.kind if [q.kind for q in runs].count(r.kind) == 1 else f'{r.kind} {r.run_id}'
+        complete = bool(r.end and r.end.get('complete', True))
         print(f'== run {r.run_id} ({r.kind}, {len(r.t_s)} samples'
-              f'{"" if r.end and r.end.get("complete", True) else ", incomplete"})')
+              f'{"" if complete else ", incomplete"}'
+              f'{f", bench {r.bench_id}" if r.bench_id else ""})')
         print('\n'.join(metrics_lines(metrics)))
-        results.append({'run_id': r.run_id, 'kind': r.kind, 'parameters': r.parameters,
-                        'samples': int(len(r.t_s)), 'complete': bool(r.end and r.end.get('complete', True)),
-                        'metrics': metrics})
+        results.append({'run_id': r.run_id, 'kind': r.kind, 'bench_id': r.bench_id,
+                        'parameters': r.parameters, 'samples': int(len(r.t_s)),
+                        'complete': complete, 'metrics': metrics})
         curves.append((label, t, accel, deform))
     if stem is not None:
         response_plots(stem, acd.t_s, acd.accel_mps2, acd.deformation_m, curves,

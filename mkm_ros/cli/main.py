@@ -13,6 +13,7 @@ VERBS = {
     'simulate': 'simulate the chain and write per-mass states to CSV',
     'fit': 'fit k and c to crash data with PSO',
     'compare': 'score a logged MCAP run against crash data',
+    'recover': 'copy what is readable of an unfinalised MCAP recording into a new file',
     'diagnose': 'find the effect the linear chain lacks from the fit residual',
     'study': "repeat the paper's PSO parameter study over seeds (Dask)",
     'campaign': 'fit many crash-data files (Dask)',

@@ -190,7 +190,7 @@ def plot_results(out: Path, problem, result: dict, mcap: Path | None) -> list[st
     from mkm_ros.reporting.plots import convergence_plot, response_plots
     curves = []
     if mcap is not None:
-        from mkm_ros.logging.mcap_io import read_runs
+        from mkm_ros.logging.runs import read_runs
         from mkm_ros.model.simulate import crush_m
         final = [r for r in read_runs(mcap, 'simulator') if r.kind == 'final']
         if final:

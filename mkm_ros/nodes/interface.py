@@ -6,6 +6,8 @@ Only standard message types are used, so any ROS 2 tool decodes everything.
 """
 from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
 
+from mkm_ros.errors import InputError
+
 # simulator (node name 'simulator' by default)
 MASS_STATES = '~/mass_states'  # sensor_msgs/msg/JointState: name=mass names, position x [m],
 #                                velocity v [m/s], effort = acceleration a [m/s²] (JointState has
@@ -40,15 +42,36 @@ RESULT = '~/result'            # std_msgs/msg/String, JSON summary at the end (t
 # and on "end": "samples_sent", "complete" (false if stopped early), "wall_time_s".
 # Evaluations publish no run events unless the simulator's stream_evaluations is true.
 
+# QoS. Reliable everywhere. A late joiner gets, from the transient local publishers: the last
+# EVENT_DEPTH run events (10 runs' start and end; every end event repeats the start event's
+# fields, so the latest event alone describes the latest run), the current fit's progress (up
+# to PROGRESS_DEPTH iterations) and the latest result.
+EVENT_DEPTH = 20
+PROGRESS_DEPTH = 200
 STATE_QOS = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=2000,
                        reliability=ReliabilityPolicy.RELIABLE,
                        durability=DurabilityPolicy.VOLATILE)
-EVENT_QOS = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=100,
+EVENT_QOS = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=EVENT_DEPTH,
                        reliability=ReliabilityPolicy.RELIABLE,
                        durability=DurabilityPolicy.TRANSIENT_LOCAL)
+PROGRESS_QOS = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=PROGRESS_DEPTH,
+                          reliability=ReliabilityPolicy.RELIABLE,
+                          durability=DurabilityPolicy.TRANSIENT_LOCAL)
+RESULT_QOS = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=1,
+                        reliability=ReliabilityPolicy.RELIABLE,
+                        durability=DurabilityPolicy.TRANSIENT_LOCAL)
 CLOCK_QOS = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=100,
                        reliability=ReliabilityPolicy.RELIABLE,
                        durability=DurabilityPolicy.VOLATILE)
+
+BENCH_ID_CHARS = frozenset('abcdefghijklmnopqrstuvwxyzABCDEFGHIJKLMNOPQRSTUVWXYZ0123456789_')
+
+
+def check_bench_id(value: str) -> str:
+    """'' or 1..64 of [A-Za-z0-9_] (usable as a ROS namespace too); InputError otherwise."""
+    if value and (len(value) > 64 or not set(value) <= BENCH_ID_CHARS):
+        raise InputError(f"bench_id: use 1..64 letters, digits or '_' (got {value!r})")
+    return value
 
 
 # ---- parameters: ROS declarations built from mkm_ros.config.SCHEMA (one source of truth) ----

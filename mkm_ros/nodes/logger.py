@@ -1,32 +1,30 @@
-"""Logger node: records the bench's topics into rosbag2-compatible MCAP files.
+"""Logger node: records its bench's topics into rosbag2-compatible MCAP files.
 
 Subscribes raw (the CDR bytes are stored as received, never re-serialised) to the simulator's
-mass_states and run_event, /clock, and the optimizer's progress, best_error and result, with
-interface.py's reliable QoS and a queue of at least RECORD_DEPTH. Each file gets metadata
-records 'mkm_ros.logger' (package version, parameters) and 'mkm_ros.run.<run_id>' for each
-recorded run (the start RunEvent: kind, parameters, acd_source, ...).
+mass_states and run_event, /clock, and the optimizer's progress, best_error and result, each
+with interface.py's QoS for it (transient local where the publishers offer it, so what was
+published before the match still arrives) and a queue of at least RECORD_DEPTH. Every
+subscription exists once the constructor returns, before the node spins: an optimizer that
+waits for the logger's subscriptions (its ``logger`` parameter) publishes nothing unrecorded.
+Each file gets metadata records 'mkm_ros.logger' (package version, parameters) and
+'mkm_ros.run.<run_id>' for each recorded run (the start RunEvent: kind, parameters, ...).
 
-Parameters: output_dir ('results'), split ('session': one file per logger session | 'run':
-one file per simulator run, messages outside kept runs go to a '<prefix>..._session' file),
-record_evaluations (False: drop mass_states and run_events of 'evaluation' runs, keep
-'final', 'baseline', 'extended'), file_prefix ('mkm_'), simulator_ns ('simulator'),
-optimizer_ns ('optimizer'), flush_period_s (1.0: finished data reaches the disk at least this
-often, so a killed logger loses at most that much; see mcap_io.recover).
+Parameters (read-only): output_dir ('results'), split ('session': one file per logger session
+| 'run': one file per simulator run, the rest in a '<prefix>..._session' file),
+record_evaluations (False: drop mass_states and run_events of 'evaluation' runs), file_prefix
+('mkm_'), simulator_ns ('simulator'), optimizer_ns ('optimizer'), bench_id ('': records only
+the messages of this bench, mkm_ros.logging.routing), flush_period_s (0.05: a message reaches
+the OS at most this long after it arrived, so a SIGKILL loses at most that much; see
+``mkm recover``).
 
-A message belongs to the run whose start/end events bracket its publish (source) time. Topics
-reach the logger in no fixed order and an event can come late, so when the file or the drop
-depends on the run, a message waits until its run is certain (mcap_io.RunTimeline.decide: an
-event published after it is known, or its sim stamp lies in the range an open run announced),
-at most MAX_HOLD_S.
-
-SIGINT/SIGTERM: messages already received are written, then the files are finalised. An
-unwritable output_dir or a failing write (e.g. ENOSPC) ends the node with one error line and
-exit status 1.
+A sample whose run is not yet certain waits for run events (routing.Router), at most
+MAX_HOLD_S. SIGINT/SIGTERM: messages already received are written, then the files are
+finalised. An unwritable output_dir or a failing write ends the node with one error line and
+exit status 1; on a full disk the file is finalised with what fits and the line says so (or,
+if even that failed, gives the recovery command).
 """
-import json
 import os
 import signal
-import struct
 import time
 from collections import deque
 from typing import NamedTuple
@@ -44,21 +42,27 @@ from std_msgs.msg import Float64, String
 
 from mkm_ros import __version__
 from mkm_ros.errors import InputError
-from mkm_ros.logging.mcap_io import (McapRecorder, RunTimeline, decode_stamp_ns, decode_string,
-                                     timestamp_name)
+from mkm_ros.logging.decode import JOINT_STATE, STRING, Decoder, message_stamp_ns
+from mkm_ros.logging.recorder import McapRecorder, timestamp_name
+from mkm_ros.logging.routing import Decision, Role, Route, Router, parse_json
 from mkm_ros.nodes import interface as api
 
 SPLITS = ('session', 'run')
-EVALUATION = 'evaluation'
 RECORD_DEPTH = 10_000  # subscription queue: /clock's 100 overflows when the CPU is shared
 MAX_HOLD_S = 10.0  # a message whose run is uncertain waits at most this long for run events
 RUN_FILE_GRACE_S = 2.0  # a run's file stays open this long after its end event, for late states
-RELEASE_PERIOD_S = 0.1  # held messages are re-checked this often
+TICK_S = 0.02  # held messages, due flushes and finished run files are looked at this often
+# DDS GUIDs: the first 12 bytes (GUID prefix) name the participant, one per process context
+DDS_RMWS = ('rmw_fastrtps_cpp', 'rmw_fastrtps_dynamic_cpp', 'rmw_cyclonedds_cpp',
+            'rmw_connextdds')
 
 
 class _Held(NamedTuple):
     received: float  # monotonic time of arrival
     topic: str
+    role: Role
+    namespace: str
+    source: bytes
     type_name: str
     qos: object
     data: bytes
@@ -66,6 +70,15 @@ class _Held(NamedTuple):
     publish_ns: int
     sim_stamp_ns: int | None
     sequence: int
+
+
+def source_of(info: dict) -> bytes:
+    """The publishing process of a message: its DDS participant (b'' on other RMWs, where
+    sources are told apart by topic namespace alone)."""
+    gid = info.get('publisher_gid') or {}
+    if gid.get('implementation_identifier') in DDS_RMWS:
+        return bytes(gid.get('data', b''))[:12]
+    return b''
 
 
 def _deep(qos: QoSProfile) -> QoSProfile:
@@ -84,6 +97,7 @@ def _topic(namespace: str, name: str) -> str:
 
 
 class Logger(Node):
+    """Records the bench's topics (module docstring): subscriptions, routing, files."""
 
     def __init__(self):
         super().__init__('logger')
@@ -95,12 +109,55 @@ class Logger(Node):
         self.file_prefix = self._param('file_prefix', 'mkm_', 'file name prefix')
         sim = self._param('simulator_ns', 'simulator', 'namespace+name of the simulator node')
         opt = self._param('optimizer_ns', 'optimizer', 'namespace+name of the optimizer node')
-        self.flush_period_s = self._param('flush_period_s', 1.0,
-                                          'finished data reaches the disk this often [s]')
+        self.bench_id = api.check_bench_id(self._param(
+            'bench_id', '', 'record only the messages of this bench (run_event/progress/result '
+            'bench_id; others by their publisher)'))
+        self.flush_period_s = self._param('flush_period_s', 0.05, 'a received message reaches '
+                                          'the OS at most this long after [s]')
+        self._check_parameters()
+        self.topics = {  # topic -> (message type, QoS, role)
+            _topic(sim, api.RUN_EVENT): (String, api.EVENT_QOS, Role.EVENT),
+            _topic(sim, api.MASS_STATES): (JointState, api.STATE_QOS, Role.STATE),
+            api.CLOCK: (Clock, api.CLOCK_QOS, Role.UNTAGGED),
+            _topic(opt, api.PROGRESS): (String, api.PROGRESS_QOS, Role.TAGGED),
+            _topic(opt, api.BEST_ERROR): (Float64, api.PROGRESS_QOS, Role.UNTAGGED),
+            _topic(opt, api.RESULT): (String, api.RESULT_QOS, Role.TAGGED)}
+        self.router = Router(self.bench_id, self.record_evaluations)
+        self.decoder = Decoder()
+        self.session: McapRecorder | None = None
+        self.run_files: dict[str, McapRecorder] = {}
+        self.closing: dict[str, float] = {}  # run_id -> monotonic time its file is closed
+        self.received = 0
+        self.held: deque[_Held] = deque()
+        self.warned: set[str] = set()
+        self.logger_meta = {
+            'package_version': __version__, 'node': self.get_fully_qualified_name(),
+            'output_dir': os.path.abspath(self.output_dir), 'split': self.split,
+            'record_evaluations': self.record_evaluations, 'file_prefix': self.file_prefix,
+            'simulator_ns': sim, 'optimizer_ns': opt, 'bench_id': self.bench_id,
+            'flush_period_s': self.flush_period_s, 'topics': list(self.topics),
+            'started_utc': time.strftime('%Y-%m-%dT%H:%M:%SZ', time.gmtime())}
+        if self.split == 'session':
+            self.session = self._open_file('')
+        for topic, (msg_type, qos, role) in self.topics.items():  # run_event first
+            self.create_subscription(msg_type, topic, self._callback(topic, role, msg_type, qos),
+                                     _deep(qos), raw=True)
+        # steady clock: flushing must go on when /clock (use_sim_time) stalls
+        self.create_timer(TICK_S, self._tick, clock=RosClock(clock_type=ClockType.STEADY_TIME))
+        self.get_logger().info(f'recording {len(self.topics)} topics to {self.output_dir}/ '
+                               f'(split={self.split}, record_evaluations='
+                               f'{self.record_evaluations}, bench_id={self.bench_id!r})')
+
+    def _param(self, name, default, description):
+        descriptor = ParameterDescriptor(description=description, read_only=True)
+        return self.declare_parameter(name, default, descriptor).value
+
+    def _check_parameters(self):
         if self.split not in SPLITS:
             raise InputError(f"parameter split '{self.split}': expected one of {SPLITS}")
-        if not self.flush_period_s > 0:
-            raise InputError(f'parameter flush_period_s {self.flush_period_s}: must be > 0')
+        if not 0 < self.flush_period_s <= 60:
+            raise InputError(f'parameter flush_period_s {self.flush_period_s}: must be in '
+                             f'(0, 60] s')
         try:
             os.makedirs(self.output_dir, exist_ok=True)
         except OSError as err:
@@ -109,54 +166,14 @@ class Logger(Node):
         if not os.access(self.output_dir, os.W_OK | os.X_OK):
             raise InputError(f"parameter output_dir '{self.output_dir}': not writable")
 
-        self.event_topic = _topic(sim, api.RUN_EVENT)
-        self.state_topic = _topic(sim, api.MASS_STATES)
-        # progress/best_error durability is not fixed by interface.py: a volatile subscription
-        # matches volatile and transient-local publishers alike
-        topics = [(self.event_topic, String, api.EVENT_QOS),
-                  (self.state_topic, JointState, api.STATE_QOS),
-                  (api.CLOCK, Clock, api.CLOCK_QOS),
-                  (_topic(opt, api.PROGRESS), String, api.STATE_QOS),
-                  (_topic(opt, api.BEST_ERROR), Float64, api.STATE_QOS),
-                  (_topic(opt, api.RESULT), String, api.EVENT_QOS)]
-        self.timeline = RunTimeline()
-        self.session: McapRecorder | None = None
-        self.run_files: dict[str, McapRecorder] = {}
-        self.closing: dict[str, float] = {}  # run_id -> monotonic time its file is closed
-        self.received = 0
-        self.held: deque[_Held] = deque()
-        self.hold_warned = False
-        self.logger_meta = {
-            'package_version': __version__, 'node': self.get_fully_qualified_name(),
-            'output_dir': os.path.abspath(self.output_dir), 'split': self.split,
-            'record_evaluations': self.record_evaluations, 'file_prefix': self.file_prefix,
-            'simulator_ns': sim, 'optimizer_ns': opt, 'flush_period_s': self.flush_period_s,
-            'topics': [t for t, _, _ in topics],
-            'started_utc': time.strftime('%Y-%m-%dT%H:%M:%SZ', time.gmtime())}
-        if self.split == 'session':
-            self.session = self._open_file('')
-        # run_event first: when both are ready, the executor takes subscriptions in this order
-        for topic, msg_type, qos in topics:
-            self.create_subscription(msg_type, topic, self._callback(topic, _type_name(msg_type),
-                                                                     qos), _deep(qos), raw=True)
-        # steady clock: flushing must go on when /clock (use_sim_time) stalls
-        steady = RosClock(clock_type=ClockType.STEADY_TIME)
-        self.create_timer(RELEASE_PERIOD_S, lambda: self._release(), clock=steady)
-        self.create_timer(self.flush_period_s, self._flush, clock=steady)
-        self.get_logger().info(f'recording {len(topics)} topics to {self.output_dir}/ '
-                               f'(split={self.split}, record_evaluations='
-                               f'{self.record_evaluations})')
-
-    def _param(self, name, default, description):
-        descriptor = ParameterDescriptor(description=description, read_only=True)
-        return self.declare_parameter(name, default, descriptor).value
-
-    def _callback(self, topic, type_name, qos):
-        return lambda data, info: self._record(topic, type_name, qos, data, info)
+    def _callback(self, topic, role, msg_type, qos):
+        type_name = _type_name(msg_type)
+        return lambda data, info: self._record(topic, role, type_name, qos, data, info)
 
     def _open_file(self, suffix: str) -> McapRecorder:
         path = timestamp_name(self.file_prefix, suffix, self.output_dir)
-        recorder = McapRecorder(path, metadata={'mkm_ros.logger': self.logger_meta})
+        recorder = McapRecorder(path, metadata={'mkm_ros.logger': self.logger_meta},
+                                max_delay_s=self.flush_period_s)
         self.get_logger().info(f'writing {path}')
         return recorder
 
@@ -167,96 +184,98 @@ class Logger(Node):
             self.session = self._open_file('session')
         return self.session
 
-    def _on_event(self, data: bytes, publish_ns: int) -> str | None:
-        try:
-            event = json.loads(decode_string(data))
-            run_id, what = str(event['run_id']), event['event']
-        except (ValueError, KeyError, TypeError) as err:
-            self.get_logger().warning(f'{self.event_topic}: unreadable run event ({err}), '
-                                      f'recorded as is')
-            return None
-        self.timeline.add_event(event, publish_ns)
-        kind = self.timeline.kinds.get(run_id)
-        if what == 'start' and (kind != EVALUATION or self.record_evaluations):
-            if self.split == 'run' and run_id not in self.run_files:
-                self.run_files[run_id] = self._open_file(run_id)
-            meta = {k: v for k, v in event.items() if k != 'event'}
-            self._file_for(run_id).add_metadata(f'mkm_ros.run.{run_id}', meta)
-        elif what == 'end' and run_id in self.run_files:
-            self.closing[run_id] = time.monotonic() + RUN_FILE_GRACE_S
-        return run_id
+    # -- receiving ---------------------------------------------------------------------------
 
-    def _record(self, topic, type_name, qos, data, info):
+    def _record(self, topic, role, type_name, qos, data, info):
         self.received += 1
         log_ns = info['received_timestamp'] or time.time_ns()
         publish_ns = info['source_timestamp'] or log_ns
-        sequence = info.get('publication_sequence_number') or 0
-        if topic == self.event_topic:
-            run_id = self._on_event(data, publish_ns)
-            self._write(topic, type_name, qos, data, log_ns, publish_ns, sequence, run_id, True)
-            self._release()  # held messages may be decidable now
-            return
-        stamp = None
-        if topic in (self.state_topic, api.CLOCK):
-            try:
-                stamp = decode_stamp_ns(data)
-            except (ValueError, struct.error):
-                pass  # undecodable: decided by publish time alone
-        m = _Held(time.monotonic(), topic, type_name, qos, data, log_ns, publish_ns, stamp,
-                  sequence)
-        if self.held or not self._try_write(m, m.received, everything=False):
+        m = _Held(time.monotonic(), topic, role, topic.rsplit('/', 1)[0], source_of(info),
+                  type_name, qos, data, log_ns, publish_ns, self._sim_stamp(topic, role, data),
+                  info.get('publication_sequence_number') or 0)
+        if role is Role.EVENT:  # events never wait: they settle the others
+            self._on_event(m)
+            self._release()
+        elif self.held or not self._try_write(m, settle=False):
             self.held.append(m)  # behind the others already held: order is kept
 
-    def _needs_run(self, topic: str) -> bool:
-        """Whether writing this topic depends on the run (which file, or dropped)."""
-        return self.split == 'run' or (topic == self.state_topic and not self.record_evaluations)
+    def _sim_stamp(self, topic, role, data) -> int | None:
+        if role is not Role.STATE:
+            return None
+        try:
+            return message_stamp_ns(self.decoder, JOINT_STATE, data)
+        except ValueError:
+            self._warn_once(f'{topic}: undecodable sample, placed by publish time alone')
+            return None
 
-    def _try_write(self, m: _Held, now: float, everything: bool) -> bool:
-        """Write m if its run is certain (or it waited MAX_HOLD_S); False if it must wait."""
-        certain, run_id = (self.timeline.decide(m.publish_ns, m.sim_stamp_ns)
-                           if self._needs_run(m.topic) else (True, None))
-        if not certain:
-            if not everything and now - m.received < MAX_HOLD_S:
-                return False
-            run_id = self.timeline.run_at(m.publish_ns)
-            if not self.hold_warned:
-                self.hold_warned = True
-                self.get_logger().warning(f'{m.topic}: no run event settles a message after '
-                                          f'{MAX_HOLD_S:g} s; assigned by publish time to '
-                                          f'{run_id or "no run"}')
-        self._write(m.topic, m.type_name, m.qos, m.data, m.log_ns, m.publish_ns, m.sequence,
-                    run_id, False)
+    def _payload(self, m: _Held) -> dict | None:
+        try:
+            return parse_json(self.decoder.decode(STRING, m.data).data)
+        except ValueError:
+            return None
+
+    def _on_event(self, m: _Held):
+        decision = self.router.route(Role.EVENT, m.namespace, m.source, m.publish_ns,
+                                     payload=self._payload(m))
+        event = decision.event
+        if decision.route is Route.WRITE and event is not None:
+            run_id, what = decision.run_id, event.get('event')
+            if what == 'start':
+                if self.split == 'run' and run_id not in self.run_files:
+                    self.run_files[run_id] = self._open_file(run_id)
+                meta = {k: v for k, v in event.items() if k != 'event'}
+                self._file_for(run_id).add_metadata(f'mkm_ros.run.{run_id}', meta)
+            elif what == 'end' and run_id in self.run_files:
+                self.closing[run_id] = time.monotonic() + RUN_FILE_GRACE_S
+        self._apply(m, decision)
+
+    def _try_write(self, m: _Held, settle: bool) -> bool:
+        """Write or drop m if its route is known (or settle); False if it must wait."""
+        payload = self._payload(m) if m.role is Role.TAGGED else None
+        decision = self.router.route(m.role, m.namespace, m.source, m.publish_ns,
+                                     m.sim_stamp_ns, payload, settle)
+        if decision.route is Route.WAIT:
+            return False
+        self._apply(m, decision)
         return True
 
+    def _apply(self, m: _Held, decision: Decision):
+        if decision.route is Route.DROP:
+            if decision.why and decision.why != 'evaluation run':
+                self._warn_once(f'{m.topic}: not recording messages: {decision.why}')
+            return
+        recorder = self._file_for(decision.run_id if m.role in (Role.EVENT, Role.STATE)
+                                  else None)
+        if not recorder.has_topic(m.topic):
+            offered = [i.qos_profile for i in self.get_publishers_info_by_topic(m.topic)]
+            recorder.add_topic(m.topic, m.type_name, offered or [m.qos])
+        recorder.write(m.topic, m.type_name, m.data, m.log_ns, m.publish_ns, m.sequence)
+
+    def _warn_once(self, text: str):
+        if text not in self.warned:
+            self.warned.add(text)
+            self.get_logger().warning(text)
+
     def _release(self, everything: bool = False):
-        """Write the held messages that can be written now, keeping the others in order."""
+        """Write the held messages that can be decided now, keeping the others in order."""
         now, still = time.monotonic(), deque()
         while self.held:
             m = self.held.popleft()
-            if not self._try_write(m, now, everything):
+            if not self._try_write(m, settle=everything or now - m.received >= MAX_HOLD_S):
                 still.append(m)
         self.held = still
 
-    def _write(self, topic, type_name, qos, data, log_ns, publish_ns, sequence, run_id,
-               is_event):
-        if self.timeline.kinds.get(run_id) == EVALUATION and not self.record_evaluations:
-            if is_event or topic == self.state_topic:
-                return
-            run_id = None
-        recorder = self._file_for(run_id)
-        if not recorder.has_topic(topic):
-            offered = [i.qos_profile for i in self.get_publishers_info_by_topic(topic)]
-            recorder.add_topic(topic, type_name, offered or [qos])
-        recorder.write(topic, type_name, data, log_ns, publish_ns, sequence)
-
-    def _flush(self):
+    def _tick(self):
+        self._release()
         now = time.monotonic()
         for run_id in [r for r, t in self.closing.items() if t <= now]:
             self._close(self.run_files.pop(run_id))
             del self.closing[run_id]
         for recorder in [self.session, *self.run_files.values()]:
             if recorder is not None:
-                recorder.flush()
+                recorder.flush_if_due()
+
+    # -- stopping ----------------------------------------------------------------------------
 
     def _close(self, recorder: McapRecorder):
         recorder.close()
@@ -281,7 +300,7 @@ class Logger(Node):
                 ok = report_errors = False
                 self.get_logger().error(f'cannot write {err.filename}: {err.strerror}')
         for recorder in [self.session, *self.run_files.values()]:
-            if recorder is None:
+            if recorder is None or recorder.closed:
                 continue
             try:
                 self._close(recorder)
@@ -294,6 +313,7 @@ class Logger(Node):
 
 
 def main(args=None):
+    """Run the logger until SIGINT/SIGTERM, then finalise its files (exit 1 on an error)."""
     # our own handlers only set a flag: the spin loop stops between callbacks, never inside a
     # file write, then drains what was received and finalises the files
     rclpy.init(args=args, signal_handler_options=SignalHandlerOptions.NO)

@@ -51,7 +51,6 @@ from rclpy.exceptions import ParameterException
 from rclpy.executors import ExternalShutdownException, SingleThreadedExecutor
 from rclpy.node import Node
 from rclpy.parameter import parameter_value_to_python
-from rclpy.qos import QoSProfile, ReliabilityPolicy
 from std_msgs.msg import Float64, String
 from std_srvs.srv import Trigger
 
@@ -72,7 +71,6 @@ from mkm_ros.reporting.summary import fit_summary_lines
 PROBE_PERIOD_S = 0.5   # how often a silent simulator is asked whether it is back
 RESULT_GRACE_S = 0.3   # time RESULT has to reach subscribers before the node exits
 MAX_RETRIES = 5        # times one candidate may be handed to another simulator
-PROGRESS_QOS = QoSProfile(depth=100, reliability=ReliabilityPolicy.RELIABLE)
 LINEAR = {'effects': [], 'filter_cfc': 0}  # simulator parameters of the plain chain (the fit's)
 SAME_RUN_REL = 1e-6  # a streamed diagnosis run whose error differs more is warned about
 
@@ -203,9 +201,9 @@ class Optimizer(Node):
         self.problem = build_problem(self.settings, load_acd(values['acd'] or None))
         self.shared = {n: values[n] for n in schema_names()}  # must match on every simulator
         self.remotes = [Remote(self, n) for n in self.sim_names]
-        self.progress_pub = self.create_publisher(String, api.PROGRESS, PROGRESS_QOS)
-        self.best_pub = self.create_publisher(Float64, api.BEST_ERROR, PROGRESS_QOS)
-        self.result_pub = self.create_publisher(String, api.RESULT, api.EVENT_QOS)
+        self.progress_pub = self.create_publisher(String, api.PROGRESS, api.PROGRESS_QOS)
+        self.best_pub = self.create_publisher(Float64, api.BEST_ERROR, api.PROGRESS_QOS)
+        self.result_pub = self.create_publisher(String, api.RESULT, api.RESULT_QOS)
         self.loop = SingleThreadedExecutor(context=self.context)
         self.loop.add_node(self)
         self.evaluations = 0

@@ -1,16 +1,19 @@
 """Replay node: republishes a recorded MCAP file with its original topics, types and timing.
 
-    replay FILE.mcap [--ros-args -p rate:=1.0 -p loop:=false -p topics:="['/clock']"
-                                 -p min_subscribers:=0 -p delay_s:=0.0]
+    replay FILE.mcap [--wait-for-subscribers]
+        [--ros-args -p rate:=1.0 -p loop:=false -p topics:="['/clock']"
+                    -p wait_for_subscribers:=false -p wait_timeout_s:=30.0 -p delay_s:=0.0]
 
 The recorded CDR bytes are published as they are. Messages keep their recorded log-time
 spacing divided by ``rate`` (0 = as fast as possible); ``loop`` starts over at the end;
-``topics`` limits the replay (default: all); before the first message it waits until the
-publishers have ``min_subscribers`` matched subscriptions in all (at most WAIT_TIMEOUT_S),
-then ``delay_s`` more (messages sent before discovery are lost to volatile subscribers).
-Publishers offer the recorded reliability and durability, history keep-last at least
-REPLAY_DEPTH deep. Exits 0 at the end (after subscribers have
-acknowledged, at most ACK_TIMEOUT_S) or on SIGINT; a bad file or type: one line, exit 1.
+``topics`` limits the replay (default: all). ``--wait-for-subscribers`` (or the parameter
+``wait_for_subscribers:=true``), as in ROS 1's ``rosbag play``: before the first message, wait
+until every replayed topic has at least one matched subscription (at most ``wait_timeout_s``,
+then play anyway with one warning naming the topics without), so volatile subscribers lose
+nothing; ``delay_s``: wait that much more. Publishers offer the recorded reliability and
+durability, history keep-last at least REPLAY_DEPTH deep. Exits 0 at the end (after
+subscribers have acknowledged, at most ACK_TIMEOUT_S) or on SIGINT; a bad file or type: one
+line, exit 1.
 """
 import importlib
 import sys
@@ -27,13 +30,15 @@ from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPo
 from rclpy.utilities import remove_ros_args
 
 from mkm_ros.errors import InputError
-from mkm_ros.logging.mcap_io import iter_recorded, read_topics, split_type
+from mkm_ros.logging.definitions import split_type
+from mkm_ros.logging.reader import iter_recorded, read_topics
 
 REPLAY_DEPTH = 2000  # keep-last depth: a burst at rate 0 must not overwrite unacknowledged data
 ACK_TIMEOUT_S = 5.0
-WAIT_TIMEOUT_S = 30.0
 RCLError = _rclpy.RCLError
-USAGE = 'usage: replay FILE.mcap [--ros-args -p rate:=1.0 -p loop:=false -p topics:=[...]]'
+WAIT_FLAG = '--wait-for-subscribers'
+USAGE = (f'usage: replay FILE.mcap [{WAIT_FLAG}] [--ros-args -p rate:=1.0 -p loop:=false '
+         f'-p topics:=[...]]')
 
 
 def message_class(type_name: str):
@@ -57,20 +62,25 @@ def replay_qos(profiles: list[dict]) -> QoSProfile:
 
 
 class Replay(Node):
+    """Publishers for the recorded topics of one file, and the paced playing of it."""
 
-    def __init__(self, path: str):
+    def __init__(self, path: str, wait_for_subscribers: bool = False):
         super().__init__('replay')
         self.path = path
         self.rate = self._param('rate', 1.0, 'speed factor on recorded times; 0 = flat out')
         self.loop = self._param('loop', False, 'start over at the end')
         self._param('topics', Parameter.Type.STRING_ARRAY, 'topics to replay (default all)')
-        self.min_subscribers = self._param('min_subscribers', 0,
-                                           'matched subscriptions to wait for before playing')
+        self.wait = self._param('wait_for_subscribers', wait_for_subscribers,
+                                'before playing, wait until every replayed topic has a '
+                                'matched subscription')
+        self.wait_timeout_s = self._param('wait_timeout_s', 30.0, 'longest wait for '
+                                          'subscriptions [s], then play anyway')
         self.delay_s = self._param('delay_s', 0.0, 'wait before playing [s]')
         wanted = self.get_parameter_or(
             'topics', Parameter('topics', Parameter.Type.STRING_ARRAY, [])).value or []
-        if not self.rate >= 0:
-            raise InputError(f'parameter rate {self.rate}: must be >= 0')
+        for name in ('rate', 'wait_timeout_s', 'delay_s'):
+            if not getattr(self, name) >= 0:
+                raise InputError(f'parameter {name} {getattr(self, name)}: must be >= 0')
         recorded = read_topics(path)
         missing = sorted(set(wanted) - set(recorded))
         if missing:
@@ -105,15 +115,16 @@ class Replay(Node):
         self.published += sent
         return sent
 
-    def wait_for_subscribers(self, running):
-        """Wait until min_subscribers subscriptions are matched (False: gave up)."""
-        end = time.monotonic() + WAIT_TIMEOUT_S
-        while running() and time.monotonic() < end:
-            if sum(p.get_subscription_count()
-                   for p in self.publishers_by_topic.values()) >= self.min_subscribers:
-                return True
+    def unsubscribed(self) -> list[str]:
+        """Replayed topics without a matched subscription."""
+        return [t for t, p in self.publishers_by_topic.items() if p.get_subscription_count() < 1]
+
+    def wait_for_subscribers(self, running) -> list[str]:
+        """If asked to, wait until every topic has a subscription; the topics still without."""
+        end = time.monotonic() + self.wait_timeout_s
+        while self.wait and running() and self.unsubscribed() and time.monotonic() < end:
             time.sleep(0.02)
-        return False
+        return self.unsubscribed() if self.wait else []
 
     def wait_for_acks(self):
         for publisher in self.publishers_by_topic.values():
@@ -126,12 +137,15 @@ def main(args=None):
     node, failed = None, False
     try:
         argv = remove_ros_args(args if args is not None else sys.argv)[1:]
-        if len(argv) != 1:
+        flag = WAIT_FLAG in argv
+        files = [a for a in argv if a != WAIT_FLAG]
+        if len(files) != 1 or any(a.startswith('--') for a in files):
             raise InputError(f'command line: expected one FILE.mcap, got {argv}; {USAGE}')
-        node = Replay(argv[0])
-        if not node.wait_for_subscribers(rclpy.ok) and rclpy.ok():
-            log.warning(f'fewer than {node.min_subscribers} subscriptions after '
-                        f'{WAIT_TIMEOUT_S} s, playing anyway')
+        node = Replay(files[0], flag)
+        lonely = node.wait_for_subscribers(rclpy.ok)
+        if lonely and rclpy.ok():
+            log.warning(f'no subscription after {node.wait_timeout_s:g} s on '
+                        f'{", ".join(lonely)}; playing anyway')
         time.sleep(node.delay_s)
         while node.play_once(rclpy.ok) > 0 and node.loop:  # an empty pass ends a loop too
             pass
