@@ -34,7 +34,7 @@ from rcl_interfaces.msg import ParameterDescriptor
 from rclpy.clock import Clock as RosClock, ClockType
 from rclpy.executors import ExternalShutdownException, SingleThreadedExecutor
 from rclpy.node import Node
-from rclpy.qos import QoSProfile
+from rclpy.qos import QoSCompatibility, QoSProfile, qos_check_compatible
 from rclpy.signals import SignalHandlerOptions
 from rosgraph_msgs.msg import Clock
 from sensor_msgs.msg import JointState
@@ -51,6 +51,9 @@ SPLITS = ('session', 'run')
 RECORD_DEPTH = 10_000  # subscription queue: /clock's 100 overflows when the CPU is shared
 MAX_HOLD_S = 10.0  # a message whose run is uncertain waits at most this long for run events
 RUN_FILE_GRACE_S = 2.0  # a run's file stays open this long after its end event, for late states
+FLUSH_PERIOD_S = 0.05  # default flush_period_s: see benchmarks/bench_logger.py
+DRAIN_MAX = 100  # queued messages one callback takes (then timers get their turn)
+WATCH_S = 1.0  # matched publishers and their QoS are looked at this often
 TICK_S = 0.02  # held messages, due flushes and finished run files are looked at this often
 # DDS GUIDs: the first 12 bytes (GUID prefix) name the participant, one per process context
 DDS_RMWS = ('rmw_fastrtps_cpp', 'rmw_fastrtps_dynamic_cpp', 'rmw_cyclonedds_cpp',
@@ -112,8 +115,8 @@ class Logger(Node):
         self.bench_id = api.check_bench_id(self._param(
             'bench_id', '', 'record only the messages of this bench (run_event/progress/result '
             'bench_id; others by their publisher)'))
-        self.flush_period_s = self._param('flush_period_s', 0.05, 'a received message reaches '
-                                          'the OS at most this long after [s]')
+        self.flush_period_s = self._param('flush_period_s', FLUSH_PERIOD_S, 'a received '
+                                          'message reaches the OS at most this long after [s]')
         self._check_parameters()
         self.topics = {  # topic -> (message type, QoS, role)
             _topic(sim, api.RUN_EVENT): (String, api.EVENT_QOS, Role.EVENT),
@@ -139,11 +142,17 @@ class Logger(Node):
             'started_utc': time.strftime('%Y-%m-%dT%H:%M:%SZ', time.gmtime())}
         if self.split == 'session':
             self.session = self._open_file('')
+        self.subscriptions_by_topic = {}
         for topic, (msg_type, qos, role) in self.topics.items():  # run_event first
-            self.create_subscription(msg_type, topic, self._callback(topic, role, msg_type, qos),
-                                     _deep(qos), raw=True)
+            self.subscriptions_by_topic[topic] = self.create_subscription(
+                msg_type, topic, self._callback(topic, role, msg_type, qos), _deep(qos),
+                raw=True)
+        self.matched: dict[str, int] = {}
+        self.incompatible: set = set()
         # steady clock: flushing must go on when /clock (use_sim_time) stalls
-        self.create_timer(TICK_S, self._tick, clock=RosClock(clock_type=ClockType.STEADY_TIME))
+        steady = RosClock(clock_type=ClockType.STEADY_TIME)
+        self.create_timer(TICK_S, self._tick, clock=steady)
+        self.create_timer(WATCH_S, self._watch_matches, clock=steady)
         self.get_logger().info(f'recording {len(self.topics)} topics to {self.output_dir}/ '
                                f'(split={self.split}, record_evaluations='
                                f'{self.record_evaluations}, bench_id={self.bench_id!r})')
@@ -166,9 +175,47 @@ class Logger(Node):
         if not os.access(self.output_dir, os.W_OK | os.X_OK):
             raise InputError(f"parameter output_dir '{self.output_dir}': not writable")
 
+    def _watch_matches(self):
+        """Say in the log when a topic's publishers match or leave, and when one offers a QoS
+        that cannot match ours (its messages would silently not be recorded). Polled (1 Hz):
+        event handlers would be 12 more entities in every wait of the executor."""
+        for topic, sub in self.subscriptions_by_topic.items():
+            count = sub.get_publisher_count()
+            if count != self.matched.get(topic, 0):
+                self.get_logger().info(f'{topic}: matched {count} publisher(s)')
+                self.matched[topic] = count
+            for info in self.get_publishers_info_by_topic(topic):
+                verdict, why = qos_check_compatible(info.qos_profile, self.topics[topic][1])
+                key = (topic, bytes(info.endpoint_gid))
+                if verdict == QoSCompatibility.ERROR and key not in self.incompatible:
+                    self.incompatible.add(key)
+                    self.get_logger().warning(
+                        f'{topic}: publisher {info.node_namespace.rstrip("/")}/'
+                        f'{info.node_name} offers a QoS this logger cannot match ({why}); '
+                        f'its messages are not recorded')
+
     def _callback(self, topic, role, msg_type, qos):
         type_name = _type_name(msg_type)
-        return lambda data, info: self._record(topic, role, type_name, qos, data, info)
+
+        def on_message(data, info):
+            self._record(topic, role, type_name, qos, data, info)
+            self._drain(topic, role, type_name, qos)
+        return on_message
+
+    def _drain(self, topic, role, type_name, qos):
+        """Take the messages already queued on the topic, at most DRAIN_MAX, in this callback.
+
+        Hand-written for speed: rclpy's executor rebuilds its wait set for every message (two
+        thirds of the logger's CPU at 1 kHz); a logger that fell behind (a busy CPU) catches up
+        here without that cost. It takes the way the executor does (Subscription.handle).
+        """
+        sub = self.subscriptions_by_topic[topic]
+        for _ in range(DRAIN_MAX):
+            with sub.handle:
+                taken = sub.handle.take_message(sub.msg_type, True)
+            if taken is None:
+                return
+            self._record(topic, role, type_name, qos, *taken)
 
     def _open_file(self, suffix: str) -> McapRecorder:
         path = timestamp_name(self.file_prefix, suffix, self.output_dir)
