@@ -9,10 +9,10 @@ recorder: McapRecorder alone, 10 s of a 1 kHz JointState stream (7 masses) writt
     CPU per message, share of one core at 1 kHz, file size; ratios to the 1 s baseline.
 node: the logger node recording a 1 kHz stream from this process for --seconds, per flush
     period: the logger's CPU (from /proc), messages recorded / published, publish rate kept.
-kill: --kills SIGKILLs of a logger 2-3 s into a 1 kHz stream (test/logger_kill.py), at the
+kill: --kills SIGKILLs of a logger 2-3 s into a 1 kHz stream (test/loggerutil.py), at the
     default flush period and at 1 s: messages recovered by `mkm recover`, data lost per kill.
 race: --races benches that publish the moment their logger's subscriptions match
-    (test_logger_replay.race_round): MCAP message count equal to the count published?
+    (loggerutil.race_round): MCAP message count equal to the count published?
 
 Timings on a shared machine are noisy: read the ratios, measured in the same run.
 """
@@ -152,7 +152,7 @@ def part_node(node, folder: Path, seconds: float):
 
 
 def part_kill(node, folder: Path, kills: int):
-    from logger_kill import kill_once
+    from loggerutil import kill_once
 
     from mkm_ros.nodes.logger import FLUSH_PERIOD_S as default
     rng = np.random.default_rng(3)
@@ -174,11 +174,12 @@ def part_kill(node, folder: Path, kills: int):
 
 
 def part_race(node, folder: Path, races: int):
-    from test_logger_replay import race_round
+    from loggerutil import race_round
     per_round = 4
     results = []
     for k in range(0, races, per_round):
-        results += race_round(node, folder / f'race{k}', min(per_round, races - k))
+        results += race_round(node, folder / f'race{k}', min(per_round, races - k),
+                              tag=f'b{k}')
     equal = sum(p == r for p, r in results)
     print(f'\n== race: {equal} of {len(results)} recordings hold every message published '
           f'(published {[p for p, _ in results][:1]} each, recorded '

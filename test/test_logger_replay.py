@@ -1,36 +1,28 @@
 """Logger and replay nodes as real processes on a private local ROS 2 domain."""
 import json
-import os
 import signal
 import subprocess
 import time
-from contextlib import contextmanager
 from pathlib import Path
 
 import numpy as np
 import pytest
 from rosbags.highlevel import AnyReader
 
-import rclpy
 from rclpy.duration import Duration
-from rclpy.executors import SingleThreadedExecutor
 from rclpy.serialization import serialize_message
 from rosgraph_msgs.msg import Clock
 from sensor_msgs.msg import JointState
-from std_msgs.msg import Float64, String
+from std_msgs.msg import String
 
 import rosutil
-from logger_kill import kill_once
-from mkm_ros.logging.reader import iter_recorded, read_metadata
-from mkm_ros.logging.decode import Decoder
+from loggerutil import (DT_NS, EVENTS, PROGRESS, RESULT, STATES, counts, event, logger_cmd,
+                        ros_node, state)
+from mkm_ros.logging.reader import read_metadata
 from mkm_ros.logging.recorder import McapRecorder
 from mkm_ros.logging.runs import read_runs
-from mkm_ros.nodes.logger import FLUSH_PERIOD_S
 from mkm_ros.nodes.interface import CLOCK_QOS, EVENT_QOS, PROGRESS_QOS, RESULT_QOS, STATE_QOS
 
-STATES, EVENTS = '/simulator/mass_states', '/simulator/run_event'
-PROGRESS, RESULT = '/optimizer/progress', '/optimizer/result'
-NAMES = [f'm{i}' for i in range(1, 8)]
 N_FINAL, N_EVAL = 1000, 50
 LOGGERS = {  # name -> extra parameters
     'session': [],
@@ -41,71 +33,8 @@ LOGGERS = {  # name -> extra parameters
 
 @pytest.fixture(scope='module')
 def ros():
-    with rosutil.private_domain():
-        context = rclpy.Context()
-        rclpy.init(context=context)
-    node = rclpy.create_node('bench_test', context=context)
-    executor = SingleThreadedExecutor(context=context)
-    executor.add_node(node)
-    yield node, executor
-    executor.shutdown()
-    node.destroy_node()
-    rclpy.shutdown(context=context)
-
-
-def logger_cmd(out: Path, extra: list[str]) -> list[str]:
-    return ['-p', f'output_dir:={out}', '-p', 'flush_period_s:=0.2', *extra]
-
-
-def wait_matched(publishers, count: int, timeout: float) -> bool:
-    """Until every publisher has count matched subscriptions (as the optimizer waits)."""
-    end = time.monotonic() + timeout
-    while time.monotonic() < end:
-        if min(p.get_subscription_count() for p in publishers) >= count:
-            return True
-        time.sleep(0.01)
-    return False
-
-
-@contextmanager
-def process_like():
-    """A node in a context of its own: its own DDS participant, as another process has."""
-    with rosutil.private_domain():
-        context = rclpy.Context()
-        rclpy.init(context=context)
-    node = rclpy.create_node(f'peer_{id(context)}', context=context)
-    try:
-        yield node
-    finally:
-        node.destroy_node()
-        rclpy.shutdown(context=context)
-
-
-def bench_publishers(node, sim='/simulator', opt='/optimizer') -> dict:
-    """The publishers of one bench's graph, with interface.py's QoS."""
-    return {'event': node.create_publisher(String, f'{sim}/run_event', EVENT_QOS),
-            'state': node.create_publisher(JointState, f'{sim}/mass_states', STATE_QOS),
-            'clock': node.create_publisher(Clock, '/clock', CLOCK_QOS),
-            'progress': node.create_publisher(String, f'{opt}/progress', PROGRESS_QOS),
-            'best': node.create_publisher(Float64, f'{opt}/best_error', PROGRESS_QOS),
-            'result': node.create_publisher(String, f'{opt}/result', RESULT_QOS)}
-
-
-DT_NS = 100_000  # 0.1 ms sim steps; the sim clock runs on from one run to the next
-
-
-def event(run_id: str, what: str, kind: str, first_step: int, n: int, **extra) -> String:
-    return String(data=json.dumps({
-        'run_id': run_id, 'event': what, 'kind': kind, 'stamp_s': first_step * DT_NS * 1e-9,
-        'parameters': {'k1_Npm': 2.0e6}, 'n_samples': n, 'dt_s': DT_NS * 1e-9,
-        'acd_source': 'nhtsa_v10146', 'package_version': '0.1.0', **extra}))
-
-
-def state(k: int, step: int, marker: float = 0.0) -> JointState:
-    msg = JointState(name=NAMES, position=[float(k)] * 7, velocity=[marker] * 7,
-                     effort=[-9.81 * k] * 7)
-    msg.header.stamp.sec, msg.header.stamp.nanosec = divmod(step * DT_NS, 10**9)
-    return msg
+    with ros_node('bench_test') as pair:
+        yield pair
 
 
 def publish_bench_traffic(node):
@@ -158,11 +87,6 @@ def recordings(ros, tmp_path_factory):
         node.destroy_publisher(p)
     return {name: (codes[name], sorted((base / name).glob('*.mcap')),
                    (base / f'{name}.log').read_text()) for name in LOGGERS}
-
-
-def counts(path: Path) -> dict[str, int]:
-    with AnyReader([path]) as reader:
-        return {c.topic: c.msgcount for c in reader.connections}
 
 
 def test_logger_records_every_message_of_kept_runs(recordings):
@@ -317,185 +241,3 @@ def test_bad_inputs_end_in_one_error_line_and_exit_1(tmp_path):
     assert code == 1 and str(junk) in out and 'Traceback' not in out, out
     code, out = run_to_exit('mkm_ros.nodes.replay', [], ['-p', 'rate:=1.0'], tmp_path / 'u.log')
     assert code == 1 and 'usage' in out and 'Traceback' not in out, out
-
-
-@pytest.fixture
-def tiny_disk(tmp_path):
-    """A 1 MiB tmpfs (needs root and mount permission, else the test is skipped)."""
-    mount = tmp_path / 'disk'
-    mount.mkdir()
-    done = subprocess.run(['mount', '-t', 'tmpfs', '-o', 'size=1m', 'tmpfs', str(mount)],
-                          capture_output=True)
-    if done.returncode != 0:
-        pytest.skip(f'cannot mount a tmpfs: {done.stderr.decode().strip()}')
-    yield mount
-    subprocess.run(['umount', str(mount)], check=False)
-
-
-def test_logger_finalises_what_fits_on_a_full_disk_and_exits_1(ros, tiny_disk, tmp_path):
-    node, _ = ros
-    log = tmp_path / 'full.log'
-    proc = rosutil.start_node('mkm_ros.nodes.logger', logger_cmd(tiny_disk, []),
-                              rosutil.ros_env(), log)
-    pubs = {STATES: node.create_publisher(JointState, STATES, STATE_QOS),
-            EVENTS: node.create_publisher(String, EVENTS, EVENT_QOS)}
-    names = [f'm{i}' for i in range(1, 201)]  # 200 random doubles x 3 do not compress
-    try:
-        assert wait_matched(pubs.values(), 1, 20), log.read_text()
-        pubs[EVENTS].publish(event('big', 'start', 'final', 0, 100_000))
-        rng = np.random.default_rng(0)
-        for k in range(4000):  # ~19 MB for 1 MiB of disk
-            if proc.poll() is not None:
-                break
-            msg = JointState(name=names, position=rng.random(200).tolist(),
-                             velocity=rng.random(200).tolist(), effort=[float(k)] * 200)
-            msg.header.stamp.sec, msg.header.stamp.nanosec = divmod(k * DT_NS, 10**9)
-            pubs[STATES].publish(msg)
-            time.sleep(0.001)
-        code = proc.wait(20)
-    finally:
-        rosutil.stop(proc)
-        for p in pubs.values():
-            node.destroy_publisher(p)
-    out = log.read_text()
-    assert code == 1, out
-    errors = [line for line in out.splitlines() if 'ERROR' in line]
-    assert len(errors) == 1 and 'No space left on device; finalised' in errors[0], out
-    assert 'Traceback' not in out, out
-    files = list(tiny_disk.glob('*.mcap'))
-    assert len(files) == 1 and not list(tiny_disk.glob('.*')), out
-    with AnyReader(files) as reader:  # readable by any reader: summary and footer written
-        conns = [c for c in reader.connections if c.topic == STATES]
-        efforts = [reader.deserialize(raw, c.msgtype).effort[0]
-                   for c, _, raw in reader.messages(connections=conns)]
-    assert len(efforts) > 100 and efforts == list(range(len(efforts))), out
-
-
-def test_two_benches_and_a_stray_simulator_on_one_domain_record_apart(ros, tmp_path):
-    """Three processes publish on the same topics at the same times: bench_a's logger keeps
-    exactly bench_a's run, progress, best error, result and clock."""
-    log = tmp_path / 'a.log'
-    proc = rosutil.start_node('mkm_ros.nodes.logger',
-                              logger_cmd(tmp_path / 'a', ['-p', 'bench_id:=bench_a']),
-                              rosutil.ros_env(), log)
-    n, n_clock = 300, 80
-    try:
-        with process_like() as a, process_like() as b, process_like() as stray:
-            graphs = [(bench_publishers(a), 'bench_a', 1.0),
-                      (bench_publishers(b), 'bench_b', 2.0),
-                      (bench_publishers(stray), None, 3.0)]
-            assert wait_matched([p for g, _, _ in graphs for p in g.values()], 1, 30), \
-                log.read_text()
-            for g, bench, marker in graphs:
-                tag = {'bench_id': bench} if bench else {}
-                g['progress'].publish(String(data=json.dumps({'iteration': marker, **tag})))
-                g['best'].publish(Float64(data=marker))
-                g['event'].publish(event(f'run{marker:g}', 'start', 'final', 0, n, **tag))
-            for k in range(n):  # interleaved, same sim stamps
-                for g, _, marker in graphs:
-                    g['state'].publish(state(k, k, marker))
-                    if k < n_clock:  # within CLOCK_QOS's depth: a burst cannot overwrite
-                        clock = Clock()
-                        clock.clock.sec, clock.clock.nanosec = int(marker), k
-                        g['clock'].publish(clock)
-            for g, bench, marker in graphs:
-                tag = {'bench_id': bench} if bench else {}
-                g['event'].publish(event(f'run{marker:g}', 'end', 'final', 0, n, **tag))
-                g['result'].publish(String(data=json.dumps({'best_error': marker, **tag})))
-            for g, _, _ in graphs:
-                for p in g.values():
-                    assert p.wait_for_all_acked(Duration(seconds=10))
-            time.sleep(0.3)
-    finally:
-        code = rosutil.stop(proc, signal.SIGINT)
-    out = log.read_text()
-    assert code == 0, out
-    files = sorted((tmp_path / 'a').glob('*.mcap'))
-    assert len(files) == 1, out
-    assert counts(files[0]) == {STATES: n, EVENTS: 2, '/clock': n_clock, PROGRESS: 1,
-                                '/optimizer/best_error': 1, RESULT: 1}, out
-    decoder, seen = Decoder(), {}
-    for m in iter_recorded(files[0]):
-        msg = decoder.decode(m.type_name, m.data)
-        value = {STATES: lambda: msg.velocity[0], '/clock': lambda: msg.clock.sec,
-                 '/optimizer/best_error': lambda: msg.data}.get(m.topic)
-        seen.setdefault(m.topic, set()).add(value() if value else
-                                            json.loads(msg.data).get('bench_id'))
-    assert seen == {STATES: {1.0}, '/clock': {1}, '/optimizer/best_error': {1.0},
-                    EVENTS: {'bench_a'}, PROGRESS: {'bench_a'}, RESULT: {'bench_a'}}
-    runs = read_runs(files[0])
-    assert [(r.run_id, r.bench_id, len(r.t_s)) for r in runs] == [('run1', 'bench_a', n)]
-    assert "not recording messages: run event of bench 'bench_b'" in out
-
-
-def publish_burst(pubs: dict, run_id: str, n_states: int) -> int:
-    """What a bench publishes right after it saw the logger: messages sent."""
-    pubs['progress'].publish(String(data=json.dumps({'iteration': 0})))
-    pubs['best'].publish(Float64(data=1.0))
-    pubs['event'].publish(event(run_id, 'start', 'final', 0, n_states))
-    for k in range(n_states):
-        pubs['state'].publish(state(k, k))
-    pubs['event'].publish(event(run_id, 'end', 'final', 0, n_states))
-    pubs['result'].publish(String(data='{"best_error": 1.0}'))
-    return n_states + 5
-
-
-def race_round(node, tmp_path: Path, rounds: int, n_states: int = 200) -> list[tuple[int, int]]:
-    """Loggers started side by side, each on its own namespaces; each bench publishes as soon
-    as its logger's subscriptions match. (published, recorded) per logger."""
-    names = [f'race{os.getpid()}_{k}' for k in range(rounds)]
-    procs = {name: rosutil.start_node(
-        'mkm_ros.nodes.logger',
-        logger_cmd(tmp_path / name, ['-p', f'simulator_ns:={name}/simulator',
-                                     '-p', f'optimizer_ns:={name}/optimizer']),
-        rosutil.ros_env(), tmp_path / f'{name}.log') for name in names}
-    pubs = {name: bench_publishers(node, f'/{name}/simulator', f'/{name}/optimizer')
-            for name in names}
-    published = {}
-    try:
-        pending = set(names)
-        end = time.monotonic() + 30
-        while pending and time.monotonic() < end:
-            for name in sorted(pending):
-                if min(p.get_subscription_count() for p in pubs[name].values()) >= 1:
-                    published[name] = publish_burst(pubs[name], f'{name}_run', n_states)
-                    pending.discard(name)
-            time.sleep(0.001)
-        assert not pending, [(tmp_path / f'{n}.log').read_text() for n in pending]
-        for g in pubs.values():
-            for p in g.values():
-                p.wait_for_all_acked(Duration(seconds=10))
-    finally:
-        codes = {name: rosutil.stop(p, signal.SIGINT) for name, p in procs.items()}
-        for g in pubs.values():
-            for p in g.values():
-                node.destroy_publisher(p)
-    out = []
-    for name in names:
-        log = (tmp_path / f'{name}.log').read_text()
-        assert codes[name] == 0, log
-        files = list((tmp_path / name).glob('*.mcap'))
-        assert len(files) == 1, log
-        out.append((published[name], sum(counts(files[0]).values())))
-    return out
-
-
-def test_the_logger_records_every_message_published_once_it_has_matched(ros, tmp_path):
-    """The 617-of-625 race: the bench publishes the moment the logger's subscriptions match
-    (what the optimizer's `logger` parameter waits for). A few loggers side by side here;
-    benchmarks/bench_logger.py repeats it 20 times."""
-    node, _ = ros
-    assert all(p == r for p, r in race_round(node, tmp_path, rounds=3)), 'messages lost'
-
-
-def test_a_sigkilled_logger_loses_at_most_its_flush_period(ros, tmp_path):
-    """SIGKILL in a loop, each time at another moment of a 1 kHz stream: `mkm recover` gets
-    back exactly the first samples published (none skipped, none invented) and what is lost
-    spans the flush period (0.05 s) plus the logger's delay, asserted here at 0.5 s, five
-    times the 0.1 s goal, for loaded CI machines; benchmarks/bench_logger.py measures it."""
-    node, _ = ros
-    for k, after_s in enumerate((1.2, 1.55, 1.9)):
-        r = kill_once(node, tmp_path / f'kill{k}', f'kill{os.getpid()}_{k}', after_s,
-                      FLUSH_PERIOD_S)
-        assert r.prefix and r.recovered > 0, r.log
-        assert r.recovered <= r.published and r.lost_s < 0.5, (r, r.log)
