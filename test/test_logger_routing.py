@@ -100,3 +100,13 @@ def test_untagged_topics_wait_for_their_source_then_follow_it():
     assert router.route(Role.UNTAGGED, '/', STRAY, 8).route is Route.WRITE
     router.route(Role.TAGGED, OPT, STRAY, 9, payload={'bench_id': 'bench_b'})
     assert router.sources[STRAY] is True  # once ours, stays ours
+
+
+def test_a_simulator_that_never_says_its_bench_is_dropped_at_once_after_the_first_wait():
+    router = Router('bench_a', record_evaluations=False)
+    assert router.route(Role.STATE, SIM, STRAY, 10, 0).route is Route.WAIT
+    first = router.route(Role.STATE, SIM, STRAY, 10, 0, settle=True)
+    assert first.route is Route.DROP and 'tagged nothing' in first.why
+    assert router.route(Role.STATE, SIM, STRAY, 11, MS).route is Route.DROP  # no more waiting
+    router.route(Role.EVENT, SIM, STRAY, 20, payload=start('s1', 'bench_a'))
+    assert router.route(Role.STATE, SIM, STRAY, 21, 0).run_id == 's1'  # it said: ours now

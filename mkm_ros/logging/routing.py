@@ -119,6 +119,9 @@ class Router:
             if not settle:
                 return Decision(Route.WAIT)
             run_id = timeline.run_at(publish_ns)
+        if run_id is None and source not in self.sources:
+            self.sources[source] = False  # never said which bench: not this one, until it does
+            return Decision(Route.DROP, why='source that tagged nothing with this bench')
         if run_id is None:
             return Decision(Route.DROP, why='outside every run of this bench')
         if timeline.kinds.get(run_id) == EVALUATION and not self.record_evaluations:

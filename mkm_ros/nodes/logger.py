@@ -131,7 +131,7 @@ class Logger(Node):
         self.run_files: dict[str, McapRecorder] = {}
         self.closing: dict[str, float] = {}  # run_id -> monotonic time its file is closed
         self.received = 0
-        self.held: deque[_Held] = deque()
+        self.held: dict[tuple, deque[_Held]] = {}  # (role, namespace, source) -> in order
         self.warned: set[str] = set()
         self.logger_meta = {
             'package_version': __version__, 'node': self.get_fully_qualified_name(),
@@ -243,8 +243,12 @@ class Logger(Node):
         if role is Role.EVENT:  # events never wait: they settle the others
             self._on_event(m)
             self._release()
-        elif self.held or not self._try_write(m, settle=False):
-            self.held.append(m)  # behind the others already held: order is kept
+        else:
+            key = (role, m.namespace, m.source)
+            queue = self.held.get(key)
+            if queue or not self._try_write(m, settle=False):
+                # behind the others of its source already held: their order is kept
+                self.held.setdefault(key, deque()).append(m)
 
     def _sim_stamp(self, topic, role, data) -> int | None:
         if role is not Role.STATE:
@@ -304,13 +308,16 @@ class Logger(Node):
             self.get_logger().warning(text)
 
     def _release(self, everything: bool = False):
-        """Write the held messages that can be decided now, keeping the others in order."""
-        now, still = time.monotonic(), deque()
-        while self.held:
-            m = self.held.popleft()
-            if not self._try_write(m, settle=everything or now - m.received >= MAX_HOLD_S):
-                still.append(m)
-        self.held = still
+        """Write the held messages that can be decided now, in order per source; a source's
+        first undecided message keeps the rest of its queue waiting (so a stray publisher's
+        backlog costs one decision per pass, not one per message)."""
+        now = time.monotonic()
+        for key, queue in list(self.held.items()):
+            while queue and self._try_write(queue[0], settle=everything or
+                                            now - queue[0].received >= MAX_HOLD_S):
+                queue.popleft()
+            if not queue:
+                del self.held[key]
 
     def _tick(self):
         self._release()
