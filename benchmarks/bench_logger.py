@@ -36,7 +36,7 @@ STREAM_HZ = 1000
 
 
 def stream_messages(n: int) -> list[bytes]:
-    """n serialized JointStates like the simulator's (7 masses, smooth values)."""
+    """Return n serialized JointStates like the simulator's (7 masses, smooth values)."""
     from rclpy.serialization import serialize_message
     from sensor_msgs.msg import JointState
     t = np.arange(n) / STREAM_HZ
@@ -83,13 +83,13 @@ def part_recorder(folder: Path):
 
 
 def cpu_seconds(pid: int) -> float:
-    """utime + stime of a process [s]."""
+    """Return utime + stime of a process [s]."""
     fields = Path(f'/proc/{pid}/stat').read_text().rsplit(')', 1)[1].split()
     return (int(fields[11]) + int(fields[12])) / os.sysconf('SC_CLK_TCK')
 
 
 def node_run(node, folder: Path, period: float, seconds: float, tag: str) -> dict:
-    """The logger node recording a 1 kHz run published from here."""
+    """Run the logger node recording a 1 kHz run published from here; its figures."""
     import json
     import signal
 

@@ -1,5 +1,7 @@
-"""Helpers of the logger tests and benchmarks/bench_logger.py: a bench's publishers in this
-process, the race of a bench against its logger, and a SIGKILL of a logger mid-stream.
+"""Helpers of the logger tests and benchmarks/bench_logger.py.
+
+A bench's publishers in this process, the race of a bench against its logger, and a SIGKILL of
+a logger mid-stream.
 
 ``kill_once``: the caller's node publishes a run at ``rate_hz`` (a start event, then
 JointStates whose position[0] counts 0, 1, 2, ...) while a logger process records it; the
@@ -76,7 +78,7 @@ def wait_matched(publishers, count: int, timeout: float) -> bool:
 
 @contextmanager
 def process_like():
-    """A node in a context of its own: its own DDS participant, as another process has."""
+    """Yield a node in a context of its own: its own DDS participant, like a process."""
     with rosutil.private_domain():
         context = rclpy.Context()
         rclpy.init(context=context)
@@ -89,7 +91,7 @@ def process_like():
 
 
 def bench_publishers(node, sim='/simulator', opt='/optimizer') -> dict:
-    """The publishers of one bench's graph, with interface.py's QoS."""
+    """Create the publishers of one bench's graph, with interface.py's QoS."""
     return {'event': node.create_publisher(String, f'{sim}/run_event', EVENT_QOS),
             'state': node.create_publisher(JointState, f'{sim}/mass_states', STATE_QOS),
             'clock': node.create_publisher(Clock, '/clock', CLOCK_QOS),
@@ -121,7 +123,7 @@ def counts(path: Path) -> dict[str, int]:
 
 
 def publish_burst(pubs: dict, run_id: str, n_states: int) -> int:
-    """What a bench publishes right after it saw the logger: messages sent."""
+    """Publish what a bench publishes right after it saw the logger; messages sent."""
     pubs['progress'].publish(String(data=json.dumps({'iteration': 0})))
     pubs['best'].publish(Float64(data=1.0))
     pubs['event'].publish(event(run_id, 'start', 'final', 0, n_states))
@@ -134,9 +136,11 @@ def publish_burst(pubs: dict, run_id: str, n_states: int) -> int:
 
 def race_round(node, tmp_path: Path, rounds: int, n_states: int = 200,
                tag: str = 't') -> list[tuple[int, int]]:
-    """Loggers started side by side, each on namespaces of its own (tag: unique per call);
-    each bench publishes as soon as its logger's subscriptions match. (published, recorded)
-    per logger."""
+    """Race benches against their loggers; (published, recorded) per logger.
+
+    The loggers start side by side, each on namespaces of its own (tag: unique per call);
+    each bench publishes as soon as its logger's subscriptions match.
+    """
     tmp_path.mkdir(parents=True, exist_ok=True)
     names = [f'race{os.getpid()}_{tag}_{k}' for k in range(rounds)]
     procs = {name: rosutil.start_node(
@@ -200,8 +204,10 @@ def _wait_matched(pubs, timeout: float) -> bool:
 
 def kill_once(node, out_dir: Path, namespace: str, kill_after_s: float, flush_period_s: float,
               rate_hz: float = 1000.0) -> KillResult:
-    """One stream, one SIGKILL ``kill_after_s`` after the samples reached the logger's file,
-    one recovery (see the module docstring)."""
+    """Stream, SIGKILL the logger ``kill_after_s`` after samples reached its file, recover.
+
+    See the module docstring.
+    """
     out_dir.mkdir(parents=True, exist_ok=True)
     log = out_dir / 'logger.log'
     proc = rosutil.start_node('mkm_ros.nodes.logger',

@@ -41,7 +41,7 @@ def add_arguments(p) -> None:
 
 
 def select_runs(path: str, run_ids: list[str], bench: str | None) -> list[RecordedRun]:
-    """The runs to score: those named (else every scored kind) of one bench, with samples."""
+    """Return the runs to score: those named (else every scored kind) of one bench."""
     runs = [r for r in read_runs(path, bench_id=bench)
             if (r.run_id in run_ids if run_ids else r.kind in SCORED_KINDS)]
     benches = sorted({r.bench_id for r in runs})
@@ -60,8 +60,10 @@ def select_runs(path: str, run_ids: list[str], bench: str | None) -> list[Record
 
 
 def score_run(r: RecordedRun, acd, settings) -> tuple[dict, np.ndarray, np.ndarray, np.ndarray]:
-    """(metrics, t [s], body acceleration [m/s²], deformation [m]) of one run on its own
-    uniform grid (the start event's dt_s)."""
+    """Score one run on its own uniform grid (the start event's dt_s).
+
+    Returns (metrics, t [s], body acceleration [m/s²], deformation [m]).
+    """
     dt = float(r.start.get('dt_s') or np.median(np.diff(r.t_s)))
     t = np.arange(0.0, r.t_s[-1] + dt / 2, dt)
     accel = np.interp(t, r.t_s, r.a[:, 0])

@@ -46,7 +46,7 @@ class Decoder:
             raise ValueError(f"message type '{type_name}': unusable definition ({err})") from err
 
     def decode(self, type_name: str, data: bytes):
-        """The message of type ``type_name`` ('pkg/msg/Type') serialized in ``data``."""
+        """Return the message of type ``type_name`` ('pkg/msg/Type') serialized in data."""
         if type_name not in self._known:
             self._learn(type_name)
         msgdef = self._known[type_name]
@@ -68,8 +68,7 @@ def stamp_ns(stamp) -> int:
 
 
 def message_stamp_ns(decoder: Decoder, type_name: str, data: bytes) -> int | None:
-    """The sim time [ns] a JointState (header.stamp) or Clock message carries; None for
-    other types."""
+    """Return the sim time [ns] a JointState (header.stamp) or Clock carries, else None."""
     if type_name == JOINT_STATE:
         return stamp_ns(decoder.decode(type_name, data).header.stamp)
     if type_name == CLOCK:

@@ -31,7 +31,7 @@ def split_type(type_name: str) -> tuple[str, str]:
 
 
 def share_directory(package: str) -> str:
-    """The package's share directory from the ament index, else ``sys.prefix/share/package``.
+    """Return the package's share directory: the ament index's, else sys.prefix/share/pkg.
 
     The PyPI ROS wheels install share/ into the venv without setting AMENT_PREFIX_PATH.
     """
@@ -72,7 +72,7 @@ def msg_dependencies(text: str, package: str) -> list[str]:
 
 
 def message_definition(type_name: str) -> str:
-    """The full ros2msg text of a type as rosbag2 stores it as the MCAP schema data."""
+    """Return the full ros2msg text of a type, as rosbag2 stores it as MCAP schema data."""
     seen = set()
 
     def with_dependencies(package, name):

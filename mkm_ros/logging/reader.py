@@ -37,14 +37,16 @@ class TopicInfo(NamedTuple):
 
 
 def one_line(err: BaseException) -> str:
-    """An exception as a single line: its type, then its message without line breaks."""
+    """Return an exception as one line: its type, then its message without line breaks."""
     text = ' '.join(str(err).split())
     return f'{type(err).__name__}: {text}' if text else type(err).__name__
 
 
 def open_regular(path) -> 'tuple[str, object]':
-    """(path, binary file) of an existing regular file; InputError otherwise (a FIFO or
-    device is refused before it is opened, so reading can never block)."""
+    """Open an existing regular file: (path, binary file); InputError otherwise.
+
+    A FIFO or device is refused before it is opened, so reading can never block.
+    """
     path = os.fspath(path)
     try:
         mode = os.stat(path).st_mode

@@ -42,13 +42,13 @@ _COMPRESSION = {'zstd': CompressionType.ZSTD, 'lz4': CompressionType.LZ4,
 
 
 def recover_hint(path: str) -> str:
-    """The command that rescues an unfinalised recording (OUT on a disk with free space)."""
+    """Return the command that rescues an unfinalised recording (OUT: a disk with room)."""
     return f'recover it with: mkm recover {path} OUT.mcap'
 
 
 @contextmanager
 def _named_os_errors(path: str):
-    """OSError from writing carries the file name, so one log line can say which file."""
+    """Give an OSError from writing the file name, so one log line can say which file."""
     try:
         yield
     except OSError as err:
@@ -136,8 +136,11 @@ class McapRecorder:
         return topic in self._topics
 
     def add_topic(self, topic: str, type_name: str, offered_qos=None):
-        """Declare a topic's type and the QoS profiles its publishers offer (rclpy QoSProfile
-        objects or dicts); the channel is written with its first message."""
+        """Declare a topic's type and the QoS profiles its publishers offer.
+
+        offered_qos: rclpy QoSProfile objects or dicts; the channel is written with the
+        topic's first message.
+        """
         split_type(type_name)
         known = self._topics.get(topic)
         if known is not None and known.channel_id is not None:
@@ -152,8 +155,10 @@ class McapRecorder:
     # -- reserve bookkeeping -------------------------------------------------------------------
 
     def _need(self, extra: int) -> int:
-        """Bytes that writing what is held (plus a record of ``extra`` bytes) and the summary
-        can take: the reserve that must be held before accepting it."""
+        """Return the reserve [bytes] needed before accepting a record of ``extra`` bytes.
+
+        That is what writing the data held, that record and the summary can take.
+        """
         nbytes, nmsgs = self._pending[0] + extra, self._pending[1] + 1
         channels = len(self._topics)
         chunk = nbytes + nbytes // 128 + 1024 + 16 * nmsgs + 16 * channels  # zstd/lz4 bound
@@ -175,8 +180,10 @@ class McapRecorder:
         return True
 
     def _account(self, nbytes: int):
-        """Track the bytes held in the current chunk: a record of nbytes was added to it, or
-        (a chunk was written since) the chunk is empty."""
+        """Track the bytes held in the current chunk.
+
+        A record of nbytes was added to it, or (a chunk was written since) it is empty.
+        """
         if self._file.chunks != self._pending[3]:
             self._pending = [0, 0, None, self._file.chunks]
         elif nbytes:
@@ -219,7 +226,7 @@ class McapRecorder:
                           f'{recover_hint(self.path)}', self.path) from err
 
     def _finish_full_disk(self):
-        """The disk is full: finalise now with what is held, then raise ENOSPC."""
+        """Finalise now with what is held (the disk is full), then raise ENOSPC."""
         err = self._file.disk_full
         self.close()
         raise OSError(err.errno, f'{err.strerror}; finalised {self.path} with the '
@@ -245,8 +252,10 @@ class McapRecorder:
         self.flush_if_due()
 
     def add_metadata(self, name: str, data: dict):
-        """Write a metadata record now, after the messages before it (values stored as JSON
-        unless strings)."""
+        """Write a metadata record now, after the messages before it.
+
+        Values that are not strings are stored as JSON.
+        """
         if self._closed:
             raise ValueError(f'{self.path}: recorder is closed')
         record = _strings(data)
@@ -291,7 +300,7 @@ class McapRecorder:
 
 
 def timestamp_name(prefix: str, suffix: str = '', directory: str = '.') -> str:
-    """A new file name ``<prefix><YYYYmmdd_HHMMSS>[_suffix][_k].mcap`` not yet in directory."""
+    """Return a new name ``<prefix><YYYYmmdd_HHMMSS>[_suffix][_k].mcap`` in directory."""
     safe = re.sub(r'[^A-Za-z0-9_.-]', '_', suffix)
     base = prefix + time.strftime('%Y%m%d_%H%M%S') + (f'_{safe}' if safe else '')
     name, k = base + '.mcap', 1

@@ -19,8 +19,11 @@ from mkm_ros.logging.rosbag2 import ROSBAG2_METADATA
 
 @dataclass
 class RecoverResult:
-    """What recover() copied: messages and metadata records, and whether the input ended
-    cleanly (complete=True: it had a footer) or was cut (complete=False)."""
+    """What recover() copied: messages and metadata records.
+
+    complete: whether the input ended cleanly (True: it had a footer) or was cut (False).
+    """
+
     messages: int
     metadata: int
     complete: bool
@@ -28,7 +31,10 @@ class RecoverResult:
 
 
 def _readable_records(f, status: list) -> Iterator:
-    """Records of a possibly cut file up to the first unreadable one; status gets why it ended."""
+    """Yield the records of a possibly cut file up to the first unreadable one.
+
+    status gets why it ended.
+    """
     records = StreamReader(f, validate_crcs=True).records
     while True:
         try:
@@ -43,7 +49,7 @@ def _readable_records(f, status: list) -> Iterator:
 
 
 def _check_output(path_in: str, path_out: str):
-    """The output must be new or a regular file, and never the input itself."""
+    """Check that the output is new or a regular file, and not the input itself."""
     try:
         st_out = os.stat(path_out)
     except FileNotFoundError:

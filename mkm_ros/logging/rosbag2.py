@@ -36,7 +36,7 @@ def qos_dict(qos) -> dict:
 
 
 def qos_yaml(profiles) -> str:
-    """The ``offered_qos_profiles`` channel metadata string for a list of QoS profiles."""
+    """Return the ``offered_qos_profiles`` channel metadata for a list of QoS profiles."""
     return yaml.safe_dump([qos_dict(q) for q in profiles or ()], sort_keys=False)
 
 
@@ -50,7 +50,7 @@ def parse_qos_yaml(text: str) -> list[dict]:
 
 
 def bag_metadata_yaml(file_name: str, topics: list[dict], t_min_ns: int, t_max_ns: int) -> str:
-    """BagMetadata YAML (version 9) for the 'rosbag2' record.
+    """Return the BagMetadata YAML (version 9) of the 'rosbag2' record.
 
     topics: one dict a recorded topic with keys name, type, qos (offered_qos_profiles YAML),
     type_hash and count (messages); t_min_ns/t_max_ns: first and last log time [ns].

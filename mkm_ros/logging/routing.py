@@ -1,5 +1,6 @@
-"""What the logger does with each message it receives: record it (for which run), drop it, or
-hold it until run events settle the question. Pure logic: the logger node feeds it.
+"""What the logger does with each message: record it (for which run), drop it, or hold it.
+
+A message is held until run events settle the question. Pure logic: the logger node feeds it.
 
 Bench rule (CONTRACTS.md, equality always): run events, progress and results are kept only when
 their JSON ``bench_id`` equals the logger's own ('' when absent). A message without a bench
@@ -22,6 +23,7 @@ EVALUATION = 'evaluation'
 
 class Role(Enum):
     """What a recorded topic is to the router."""
+
     EVENT = 'run_event'     # simulator RunEvent JSON (std_msgs/String)
     STATE = 'mass_states'   # simulator samples (JointState), inside runs
     TAGGED = 'tagged'       # optimizer JSON with bench_id: progress, result
@@ -29,6 +31,8 @@ class Role(Enum):
 
 
 class Route(Enum):
+    """What to do with a message."""
+
     WRITE = 'write'
     DROP = 'drop'
     WAIT = 'wait'
@@ -36,7 +40,8 @@ class Route(Enum):
 
 @dataclass
 class Decision:
-    """route: WRITE (to run_id's file, None = the session's), DROP or WAIT; why: for drops."""
+    """A route: WRITE (to run_id's file, None = the session's), DROP or WAIT; why: drops."""
+
     route: Route
     run_id: str | None = None
     why: str = ''
@@ -44,7 +49,7 @@ class Decision:
 
 
 def parse_json(text: str) -> dict | None:
-    """A JSON object, else None."""
+    """Parse a JSON object; None for anything else."""
     try:
         value = json.loads(text)
     except ValueError:
@@ -66,7 +71,7 @@ class Router:
         self.sources: dict[bytes, bool] = {}  # source -> of this bench (True) or another
 
     def _learn(self, source: bytes, bench: str):
-        """A source's bench, from a payload it tagged (a source once ours stays ours)."""
+        """Learn a source's bench from a payload it tagged (once ours, a source stays)."""
         self.sources[source] = self.sources.get(source, False) or bench == self.bench_id
 
     def timeline(self, namespace: str, source: bytes) -> RunTimeline:
@@ -74,7 +79,7 @@ class Router:
 
     def on_event(self, namespace: str, source: bytes, event: dict | None,
                  publish_ns: int) -> Decision:
-        """A run event (None: unreadable JSON)."""
+        """Route a run event (None: unreadable JSON)."""
         if event is None or 'run_id' not in event:
             return Decision(Route.DROP, why='unreadable run event')
         bench = str(event.get('bench_id', ''))
@@ -110,7 +115,7 @@ class Router:
 
     def on_state(self, namespace: str, source: bytes, publish_ns: int, sim_stamp_ns: int | None,
                  settle: bool) -> Decision:
-        """A mass-state sample: inside one of its simulator's runs of this bench."""
+        """Route a mass-state sample: inside one of its simulator's runs of this bench."""
         if self.sources.get(source) is False:
             return Decision(Route.DROP, why='source of another bench')
         timeline = self.timeline(namespace, source)
@@ -131,7 +136,7 @@ class Router:
     def route(self, role: Role, namespace: str, source: bytes, publish_ns: int,
               sim_stamp_ns: int | None = None, payload: dict | None = None,
               settle: bool = False) -> Decision:
-        """The decision for one message of a role (payload: the JSON of events and tagged)."""
+        """Decide for one message of a role (payload: the JSON of events and tagged)."""
         if role is Role.EVENT:
             return self.on_event(namespace, source, payload, publish_ns)
         if role is Role.TAGGED:

@@ -22,6 +22,7 @@ class RecordedRun:
     recording stopped before the run ended). bench_id: the start event's ('' if absent);
     namespace: the simulator's ('/simulator').
     """
+
     run_id: str
     kind: str
     bench_id: str
@@ -46,7 +47,7 @@ def _stack(rows: list[np.ndarray], n: int, what: str, where: str) -> np.ndarray:
 
 
 def _run_topics(path: str, simulator_ns: str | None) -> list[str]:
-    """The ``<ns>/run_event`` (String) and ``<ns>/mass_states`` (JointState) topics."""
+    """Return the ``<ns>/run_event`` (String) and ``<ns>/mass_states`` (JointState) topics."""
     prefix = '/' + simulator_ns.strip('/') + '/' if simulator_ns else None
     return sorted(t for t, info in read_topics(path).items()
                   if ((t.endswith('/run_event') and info.type_name == STRING)
@@ -93,7 +94,7 @@ def _assemble(path: str, ns: str, run_id: str, r: dict) -> RecordedRun:
 
 def read_runs(path, simulator_ns: str | None = None,
               bench_id: str | None = None) -> list[RecordedRun]:
-    """Runs in a finished file, from each simulator's run_event and mass_states topics.
+    """Rebuild the runs of a finished file from each simulator's run events and states.
 
     Topics are matched by name (``<ns>/run_event`` std_msgs/String, ``<ns>/mass_states``
     sensor_msgs/JointState); ``simulator_ns`` limits them to one namespace (e.g. 'simulator'),

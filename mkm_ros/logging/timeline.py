@@ -10,8 +10,10 @@ import numpy as np
 
 
 def _announced_span(event: dict) -> tuple[int, int] | None:
-    """Sim-time range [ns] a start event announces (stamp_s, n_samples, dt_s), half a step
-    wider each side for rounding; None if the event does not say."""
+    """Return the sim-time range [ns] a start event announces, or None.
+
+    From stamp_s, n_samples and dt_s, half a step wider each side for rounding.
+    """
     try:
         lo, n, dt = float(event['stamp_s']), int(event['n_samples']), float(event['dt_s'])
     except (KeyError, TypeError, ValueError):
@@ -53,7 +55,7 @@ class RunTimeline:
             self._closed.append((run_id, self._open.pop(run_id)[0], stamp_ns))
 
     def run_at(self, stamp_ns: int) -> str | None:
-        """The run a sample published at stamp_ns belongs to, as far as known (None: none)."""
+        """Return the run a sample published at stamp_ns belongs to, as far as known."""
         found = [(s, rid) for rid, (s, _) in self._open.items() if s <= stamp_ns]
         found += [(s, rid) for rid, s, e in self._closed if s <= stamp_ns <= e]
         return max(found)[1] if found else None

@@ -76,8 +76,10 @@ class _Held(NamedTuple):
 
 
 def source_of(info: dict) -> bytes:
-    """The publishing process of a message: its DDS participant (b'' on other RMWs, where
-    sources are told apart by topic namespace alone)."""
+    """Return the publishing process of a message: its DDS participant.
+
+    b'' on other RMWs, where sources are told apart by topic namespace alone.
+    """
     gid = info.get('publisher_gid') or {}
     if gid.get('implementation_identifier') in DDS_RMWS:
         return bytes(gid.get('data', b''))[:12]
@@ -176,9 +178,11 @@ class Logger(Node):
             raise InputError(f"parameter output_dir '{self.output_dir}': not writable")
 
     def _watch_matches(self):
-        """Say in the log when a topic's publishers match or leave, and when one offers a QoS
-        that cannot match ours (its messages would silently not be recorded). Polled (1 Hz):
-        event handlers would be 12 more entities in every wait of the executor."""
+        """Log when a topic's publishers match or leave, and a QoS that cannot match ours.
+
+        A publisher with such a QoS would silently not be recorded. Polled (1 Hz): event
+        handlers would be 12 more entities in every wait of the executor.
+        """
         for topic, sub in self.subscriptions_by_topic.items():
             count = sub.get_publisher_count()
             if count != self.matched.get(topic, 0):
@@ -308,9 +312,11 @@ class Logger(Node):
             self.get_logger().warning(text)
 
     def _release(self, everything: bool = False):
-        """Write the held messages that can be decided now, in order per source; a source's
-        first undecided message keeps the rest of its queue waiting (so a stray publisher's
-        backlog costs one decision per pass, not one per message)."""
+        """Write the held messages that can be decided now, in order per source.
+
+        A source's first undecided message keeps the rest of its queue waiting, so a stray
+        publisher's backlog costs one decision per pass, not one per message.
+        """
         now = time.monotonic()
         for key, queue in list(self.held.items()):
             while queue and self._try_write(queue[0], settle=everything or

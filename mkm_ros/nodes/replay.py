@@ -51,7 +51,7 @@ def message_class(type_name: str):
 
 
 def replay_qos(profiles: list[dict]) -> QoSProfile:
-    """Publisher QoS from the recorded offered profiles (first one; reliable if unknown)."""
+    """Return the publisher QoS of the recorded offered profiles (the first; reliable)."""
     first = profiles[0] if profiles else {}
     return QoSProfile(
         history=HistoryPolicy.KEEP_LAST, depth=max(REPLAY_DEPTH, int(first.get('depth') or 0)),
