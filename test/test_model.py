@@ -158,7 +158,7 @@ def test_unstable_integration_is_flagged():
 
 def test_expm_batch_matches_scipy():
     from scipy.linalg import expm
-    from mkm_ros.model.simulate import _system_matrices
+    from mkm_ros.model.linalg import system_matrices as _system_matrices
     rng = np.random.default_rng(0)
     k = 10 ** rng.uniform(4, 8, (6, 6))
     c = 10 ** rng.uniform(2, 6, (6, 6))

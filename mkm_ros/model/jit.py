@@ -1,0 +1,55 @@
+"""The optional compiler: numba when it is installed and wanted, a pure-NumPy path otherwise.
+
+The compiled kernels of the model (the exact linear path, the stepping integrator, the element
+law kernels) are written once for numba. Every one of them has a NumPy twin that is the
+reference: tests pin the two together. ``MKM_KERNEL=numpy`` in the environment selects the NumPy
+path for a whole process (``compiled()`` is False); ``use_compiled(False)`` does so in-process.
+Compilation is cached on disk (numba ``cache=True``), so only the first run on a machine pays it;
+``scripts/setup.sh`` warms the cache.
+"""
+from __future__ import annotations
+
+import os
+
+try:  # numba is a pinned dependency, but the model must work (slower) without it
+    import numba as _numba
+except ImportError:  # pragma: no cover - exercised on machines without numba
+    _numba = None
+
+_wanted = os.environ.get('MKM_KERNEL', 'auto').strip().lower() != 'numpy'
+
+
+def available() -> bool:
+    """True when numba imported."""
+    return _numba is not None
+
+
+def compiled() -> bool:
+    """True when the compiled kernels are used (numba available and not switched off)."""
+    return _numba is not None and _wanted
+
+
+def use_compiled(flag: bool) -> bool:
+    """Switch the compiled kernels on or off in this process; returns the previous setting."""
+    global _wanted
+    before = _wanted
+    _wanted = bool(flag)
+    return before
+
+
+def njit(*args, **kw):
+    """numba.njit(cache=True, ...) when numba is there; otherwise the function unchanged.
+
+    Without numba a decorated function stays plain Python (never called on the hot path: the
+    NumPy twins are used instead)."""
+    if _numba is None:
+        if args and callable(args[0]):
+            return args[0]
+        return lambda f: f
+    kw.setdefault('cache', True)
+    return _numba.njit(*args, **kw)
+
+
+def types():
+    """numba.types (None without numba)."""
+    return None if _numba is None else _numba.types
