@@ -184,3 +184,19 @@ def test_one_set_alone_equals_it_inside_a_wide_batch():
     c = np.array([[1e2] * 6, [1e6] * 6])
     batch = simulate(chain, k, c, sc).body_accel_mps2
     assert np.array_equal(simulate(chain, k[0], c[0], sc).body_accel_mps2[0], batch[0])
+
+
+@pytest.mark.parametrize('kind', ['force', 'barrier'])
+def test_body_outputs_are_the_full_ones(kind):
+    chain = mkm7().scaled_to(1719.0)
+    sc = Scenario(kind=kind, duration_s=0.2, v0_mps=15.86, force_N=1e5)
+    rng = np.random.default_rng(11)
+    k = 10 ** rng.uniform(5, 7, (10, 6))
+    c = 10 ** rng.uniform(3, 5, (10, 6))
+    k[3, 2] = -1.0  # an invalid set is zeroed in both
+    full = simulate(chain, k, c, sc)
+    body = simulate(chain, k, c, sc, outputs='body')
+    assert np.array_equal(body.stable, full.stable) and not body.stable[3]
+    assert np.array_equal(body.body_accel_mps2, full.body_accel_mps2)
+    assert np.allclose(body.deformation_m, full.deformation_m, rtol=0, atol=1e-12)
+    assert np.array_equal(body.contact, full.contact)

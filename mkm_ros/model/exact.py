@@ -8,9 +8,10 @@ from __future__ import annotations
 
 import numpy as np
 
+from mkm_ros.model import jit
 from mkm_ros.model.chain import Chain
 from mkm_ros.model.linalg import expm_batch, hold_front, system_matrices
-from mkm_ros.model.result import SimResult
+from mkm_ros.model.result import BodyResponse, SimResult
 from mkm_ros.model.scenario import Scenario
 
 BLOWUP_M = 1.0e3  # a displacement beyond this (m) means the integration went unstable
@@ -158,3 +159,27 @@ def simulate_exact_numpy(chain: Chain, k, c, sc: Scenario) -> SimResult:
         acc[..., -1] = np.where(contact_out, 0.0, acc[..., -1])
     stable = np.all(np.isfinite(z_out), axis=(1, 2)) & (np.abs(x).max(axis=(1, 2)) < BLOWUP_M)
     return SimResult(sc.t_s, x, v, acc, contact_out, stable, chain, sc)
+
+
+def simulate_exact(chain: Chain, k, c, sc: Scenario, outputs: str = 'all'):
+    """The exact linear path for checked (P, E) k and c: compiled when numba is there.
+    outputs: 'all' (SimResult) or 'body' (BodyResponse)."""
+    if not jit.compiled():
+        res = simulate_exact_numpy(chain, k, c, sc)
+        return res if outputs == 'all' else res.body()
+    from mkm_ros.model import exact_kernel
+    barrier = sc.kind == 'barrier'
+    sub = int(sc.substeps)
+    steps = (sc.n_samples - 1) * sub + 1
+    args = (chain.m, k, c, 0.0 if barrier else float(sc.force_N), barrier, float(sc.v0_mps),
+            sc.dt_s / sub, steps, sub, sc.n_samples)
+    if outputs == 'body':
+        body, crush, contact = exact_kernel.run(*args, full=False)
+        with np.errstate(invalid='ignore'):
+            stable = (np.isfinite(body).all(axis=1) & np.isfinite(crush).all(axis=1)
+                      & (np.abs(crush).max(axis=1) < BLOWUP_M))
+        return BodyResponse(sc.t_s, body, crush, contact, stable, chain, sc)
+    x, v, a, contact = exact_kernel.run(*args)
+    with np.errstate(invalid='ignore'):
+        stable = np.isfinite(x).all(axis=(1, 2)) & (np.abs(x).max(axis=(1, 2)) < BLOWUP_M)
+    return SimResult(sc.t_s, x, v, a, contact, stable, chain, sc)

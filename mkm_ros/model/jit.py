@@ -13,8 +13,14 @@ import os
 
 try:  # numba is a pinned dependency, but the model must work (slower) without it
     import numba as _numba
+    import numba.core.config as _config
 except ImportError:  # pragma: no cover - exercised on machines without numba
     _numba = None
+else:
+    # LLVM's superword vectoriser is off by default in numba; the kernels in lanes.py are
+    # written for it (8 parameter sets per vector group), three times faster with it. Read at
+    # the first compilation, so setting it here (before any kernel compiles) suffices.
+    _config.SLP_VECTORIZE = 1
 
 _wanted = os.environ.get('MKM_KERNEL', 'auto').strip().lower() != 'numpy'
 
@@ -53,3 +59,7 @@ def njit(*args, **kw):
 def types():
     """numba.types (None without numba)."""
     return None if _numba is None else _numba.types
+
+
+# an unsigned index needs no negative-index wraparound code (lanes.mat_vec)
+uint64 = int if _numba is None else _numba.uint64

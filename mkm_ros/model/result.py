@@ -33,6 +33,22 @@ def crush_m(x: np.ndarray, kind: str) -> np.ndarray:
 
 
 @dataclass
+class BodyResponse:
+    """What an objective reads of P responses (``simulate(..., outputs='body')``): the body
+    acceleration (P, T), m/s², SAE X (negative while decelerating), the crush (P, T), m (see
+    ``crush_m``), contact (P, T) and stable (P,), on the grid t_s. Duck-types the three
+    properties of SimResult a score uses."""
+
+    t_s: np.ndarray
+    body_accel_mps2: np.ndarray
+    deformation_m: np.ndarray
+    contact: np.ndarray
+    stable: np.ndarray
+    chain: Chain
+    scenario: Scenario
+
+
+@dataclass
 class SimResult:
     """Responses of P parameter sets on T output samples of N masses (SI, SAE X forward).
 
@@ -120,6 +136,11 @@ class SimResult:
         except BaseException:
             os.unlink(tmp)
             raise
+
+    def body(self) -> BodyResponse:
+        """The objective's view of this result."""
+        return BodyResponse(self.t_s, self.body_accel_mps2, self.deformation_m, self.contact,
+                            self.stable, self.chain, self.scenario)
 
     def rows(self, start: int, stop: int) -> 'SimResult':
         """Parameter sets start..stop-1 as a SimResult of their own (views)."""

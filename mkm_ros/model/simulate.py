@@ -13,35 +13,42 @@ import numpy as np
 
 from mkm_ros.errors import InputError
 from mkm_ros.model.chain import Chain
-from mkm_ros.model.exact import simulate_exact_numpy
+from mkm_ros.model.exact import simulate_exact
 from mkm_ros.model.laws import ElementLaw, LegacyLaw, compile_law
 from mkm_ros.model.linalg import as_batch, checked_batch, expm_batch
-from mkm_ros.model.result import SimResult, crush_m
+from mkm_ros.model.result import BodyResponse, SimResult, crush_m
 from mkm_ros.model.scenario import SCENARIOS, Scenario
 from mkm_ros.model.stepping import simulate_stepping
 
-__all__ = ['SCENARIOS', 'ElementLaw', 'LegacyLaw', 'Scenario', 'SimResult', 'as_batch',
+__all__ = ['SCENARIOS', 'BodyResponse', 'ElementLaw', 'LegacyLaw', 'Scenario', 'SimResult', 'as_batch',
            'compile_law', 'crush_m', 'expm_batch', 'simulate', 'simulate_stepping']
 
 
 def simulate(chain: Chain, k, c, scenario: Scenario, *, laws: Sequence[ElementLaw] = (),
-             law_params: Sequence[np.ndarray] = ()) -> SimResult:
+             law_params: Sequence[np.ndarray] = (), outputs: str = 'all'):
     """Simulate P parameter sets of ``chain`` in ``scenario``.
 
     k: stiffness, N/m, (P, E) or (E,); c: damping, N·s/m, same shape. ``laws`` adds extra element
     force laws (``mkm_ros.model.laws``), each with parameters of shape (P, n_params) in
     ``law_params``. Invalid sets (k <= 0, c < 0, non-finite) and sets whose integration blew up
-    come back with ``stable`` False and zero responses.
+    come back with ``stable`` False and zero responses. outputs: 'all' returns a SimResult;
+    'body' a BodyResponse (body acceleration and crush only: what an objective reads, several
+    times cheaper to write out on the exact path).
     """
     if len(law_params) != len(laws):
         raise InputError(f'law_params: {len(law_params)} parameter arrays for {len(laws)} laws')
+    if outputs not in ('all', 'body'):
+        raise InputError(f"outputs: 'all' or 'body' (got '{outputs}')")
     if laws or scenario.has_history:
-        return simulate_stepping(chain, k, c, scenario, laws, law_params)
+        res = simulate_stepping(chain, k, c, scenario, laws, law_params)
+        return res if outputs == 'all' else res.body()
     k, c, valid = checked_batch(k, c, chain.n_elements)
-    res = simulate_exact_numpy(chain, k, c, scenario)
+    res = simulate_exact(chain, k, c, scenario, outputs)
     res.stable &= valid
     bad = ~res.stable
     if bad.any():
-        for arr in (res.x, res.v, res.a):
+        arrays = (res.x, res.v, res.a) if outputs == 'all' else (res.body_accel_mps2,
+                                                                  res.deformation_m)
+        for arr in arrays:
             arr[bad] = 0.0
     return res
