@@ -200,3 +200,25 @@ def test_body_outputs_are_the_full_ones(kind):
     assert np.array_equal(body.body_accel_mps2, full.body_accel_mps2)
     assert np.allclose(body.deformation_m, full.deformation_m, rtol=0, atol=1e-12)
     assert np.array_equal(body.contact, full.contact)
+
+
+@pytest.mark.parametrize('kind', ['force', 'barrier'])
+def test_numpy_twin_of_the_exact_path_matches_the_kernel(kind):
+    from mkm_ros.model import jit
+    if not jit.available():
+        pytest.skip('numba not installed')
+    chain = mkm7().scaled_to(1719.0)
+    sc = Scenario(kind=kind, duration_s=0.3, v0_mps=15.86, force_N=1e5, substeps=2)
+    rng = np.random.default_rng(12)
+    k = 10 ** rng.uniform(5, 7, (9, 6))
+    c = 10 ** rng.uniform(3, 5, (9, 6))
+    fast = simulate(chain, k, c, sc)
+    before = jit.use_compiled(False)
+    try:
+        ref = simulate(chain, k, c, sc)
+    finally:
+        jit.use_compiled(before)
+    assert np.array_equal(fast.contact, ref.contact) and fast.stable.all()
+    for q in ('x', 'v', 'a'):
+        got, want = getattr(fast, q), getattr(ref, q)
+        assert np.abs(got - want).max() <= 1e-9 * np.abs(want).max(), q
