@@ -35,3 +35,8 @@ echo "$root/install/mkm_ros/lib/python$pyver/site-packages" > "$site/mkm_ros_ins
 for exe in mkm bench simulator optimizer logger replay; do
   ln -sfn "$root/install/mkm_ros/lib/mkm_ros/$exe" ".venv/bin/$exe"
 done
+# numba compiles the model's kernels once per machine and caches them beside the sources: do it
+# now for the source tree (tests) and the installed copy (mkm, nodes) rather than at first use
+echo "setup: compiling the model's kernels (cached after the first time)" >&2
+.venv/bin/python -m mkm_ros.model.warmup >&2
+(cd / && "$root/.venv/bin/python" -m mkm_ros.model.warmup) >&2

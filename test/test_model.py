@@ -4,7 +4,8 @@ import pytest
 from scipy.integrate import solve_ivp
 
 from mkm_ros.errors import InputError
-from mkm_ros.model.chain import PAPER_C_OPT, PAPER_K_OPT, Chain, mkm7, preset, single_kelvin, two_mass
+from mkm_ros.model.chain import (PAPER_C_OPT, PAPER_K_OPT, Chain, mkm7, preset, single_kelvin,
+                                 two_mass)
 from mkm_ros.model.simulate import Scenario, expm_batch, simulate
 
 
@@ -56,7 +57,8 @@ def _reference(chain, k, c, sc):
                 z[2 * n - 1] = 0.0
             held = not held
             # skip past the event so it is not found again at its own start
-            z_next = solve_ivp(rhs, (t0, t0 + 1e-9), z, args=(held,), rtol=1e-12, atol=1e-14).y[:, -1]
+            z_next = solve_ivp(rhs, (t0, t0 + 1e-9), z, args=(held,), rtol=1e-12,
+                               atol=1e-14).y[:, -1]
             t0, z = t0 + 1e-9, z_next
         else:
             break
@@ -118,14 +120,16 @@ def test_single_mass_kelvin_has_the_analytic_crush():
     # one mass on a spring against a wall: C = v0 / omega, peak = v0 * omega
     m, v0, k = 1500.0, 15.0, 6e5
     chain = single_kelvin(m)
-    res = simulate(chain, [k], [1e-9], Scenario(kind='barrier', duration_s=0.3, dt_s=1e-4, v0_mps=v0))
+    sc = Scenario(kind='barrier', duration_s=0.3, dt_s=1e-4, v0_mps=v0)
+    res = simulate(chain, [k], [1e-9], sc)
     omega = np.sqrt(k / chain.m[0])
     assert res.deformation_m.max() == pytest.approx(v0 / omega, rel=1e-3)
     assert np.abs(res.body_accel_mps2).max() == pytest.approx(v0 * omega, rel=1e-3)
 
 
 def test_presets_and_scaling():
-    assert mkm7().n_masses == 7 and two_mass().n_masses == 2 and preset('single_kelvin').n_elements == 1
+    assert mkm7().n_masses == 7 and two_mass().n_masses == 2
+    assert preset('single_kelvin').n_elements == 1
     assert mkm7().scaled_to(1719.0).total_mass_kg == pytest.approx(1719.0)
     assert np.allclose(mkm7().scaled_to(2640.0).m, 2 * mkm7().m)
     with pytest.raises(InputError, match='model.preset'):
@@ -162,7 +166,8 @@ def test_expm_batch_matches_scipy():
     rng = np.random.default_rng(0)
     k = 10 ** rng.uniform(4, 8, (6, 6))
     c = 10 ** rng.uniform(2, 6, (6, 6))
-    a = _system_matrices(mkm7().m, k, c) * np.array([1e-5, 1e-4, 1e-3, 1e-3, 1e-2, 1e-3])[:, None, None]
+    scale = np.array([1e-5, 1e-4, 1e-3, 1e-3, 1e-2, 1e-3])[:, None, None]
+    a = _system_matrices(mkm7().m, k, c) * scale
     ours = expm_batch(a)
     for i in range(len(a)):
         ref = expm(a[i])

@@ -43,7 +43,8 @@ class Chain:
             raise InputError('model.masses_kg: values must be finite numbers')
         bad = np.flatnonzero(m <= 0)
         if bad.size:
-            raise InputError(f'model.masses_kg: mass m{bad[0] + 1} must be > 0 (got {m[bad[0]]:g})')
+            raise InputError(f'model.masses_kg: mass m{bad[0] + 1} must be > 0 '
+                             f'(got {m[bad[0]]:g})')
         if len(self.names) != m.size:
             raise InputError(f'model.mass_names: {len(self.names)} names for {m.size} masses')
 
@@ -85,7 +86,8 @@ def mkm7() -> Chain:
 def single_kelvin(total_mass_kg: float = sum(PAPER_MASSES_KG)) -> Chain:
     """One mass on one Kelvin element (the classic Kelvin crash model), as a 2-node chain."""
     plate = total_mass_kg * _PLATE_FRACTION
-    return Chain((total_mass_kg - plate, plate), ('vehicle_body', 'contact_plate'), 'single_kelvin')
+    return Chain((total_mass_kg - plate, plate), ('vehicle_body', 'contact_plate'),
+                 'single_kelvin')
 
 
 def two_mass(total_mass_kg: float = sum(PAPER_MASSES_KG)) -> Chain:
@@ -105,4 +107,5 @@ def preset(name: str) -> Chain:
     try:
         return PRESETS[name]()
     except KeyError:
-        raise InputError(f"model.preset: unknown preset '{name}' (known: {', '.join(PRESETS)})") from None
+        raise InputError(f"model.preset: unknown preset '{name}' "
+                         f"(known: {', '.join(PRESETS)})") from None

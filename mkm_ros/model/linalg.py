@@ -97,10 +97,10 @@ def expm_batch(a: np.ndarray) -> np.ndarray:
     return r
 
 
-def step_matrices(m: np.ndarray, k: np.ndarray, c: np.ndarray, h_s: float,
-                  held: bool) -> np.ndarray:
-    """[Phi | Gamma] (P, 2N, 3N) of one step h_s with mass forces u (N, SAE X) held over it:
-    z(t + h) = Phi z(t) + Gamma u. held: the contact mode (front mass held by the barrier)."""
+def input_matrix(m: np.ndarray, k: np.ndarray, c: np.ndarray, held: bool) -> np.ndarray:
+    """(P, 3N, 3N) generator of [x, v, u] with mass forces u (N, SAE X) held constant:
+    expm of it times h is [[Phi, Gamma], [0, I]]. held: the contact mode (front mass held by
+    the barrier)."""
     p, e = k.shape
     n = e + 1
     s = 2 * n
@@ -109,4 +109,12 @@ def step_matrices(m: np.ndarray, k: np.ndarray, c: np.ndarray, h_s: float,
     aug[:, n:s, s:] = np.diag(1.0 / m)
     if held:
         aug[:, :s] = hold_front(aug[:, :s])
-    return expm_batch(aug * h_s)[:, :s, :]
+    return aug
+
+
+def step_matrices(m: np.ndarray, k: np.ndarray, c: np.ndarray, h_s: float,
+                  held: bool) -> np.ndarray:
+    """[Phi | Gamma] (P, 2N, 3N) of one step h_s with mass forces u held over it:
+    z(t + h) = Phi z(t) + Gamma u (see ``input_matrix``)."""
+    s = 2 * (k.shape[1] + 1)
+    return expm_batch(input_matrix(m, k, c, held) * h_s)[:, :s, :]

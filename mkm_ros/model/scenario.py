@@ -46,13 +46,15 @@ class Scenario:
             if not np.isfinite(val) or val <= 0:
                 raise InputError(f'scenario.{name}: must be > 0 (got {val})')
         if self.duration_s < 2 * self.dt_s:
-            raise InputError(f'scenario.duration_s: must cover at least two steps of dt_s={self.dt_s}')
+            raise InputError(f'scenario.duration_s: must cover at least two steps of '
+                             f'dt_s={self.dt_s}')
         if self.kind == 'barrier' and (not np.isfinite(self.v0_mps) or self.v0_mps <= 0):
             raise InputError(f'scenario.v0_mps: impact speed must be > 0 (got {self.v0_mps})')
         if not np.isfinite(self.force_N):
             raise InputError(f'scenario.force_N: must be finite (got {self.force_N})')
         if (self.force_time_s is None) != (self.force_values_N is None):
-            raise InputError('scenario.force_time_s: give force_time_s and force_values_N together')
+            raise InputError('scenario.force_time_s: give force_time_s and force_values_N '
+                             'together')
         if self.force_time_s is not None:
             ft = np.asarray(self.force_time_s, float)
             if ft.size < 2 or ft.size != len(self.force_values_N) or np.any(np.diff(ft) <= 0):

@@ -20,7 +20,8 @@ from mkm_ros.model.result import BodyResponse, SimResult, crush_m
 from mkm_ros.model.scenario import SCENARIOS, Scenario
 from mkm_ros.model.stepping import simulate_stepping
 
-__all__ = ['SCENARIOS', 'BodyResponse', 'ElementLaw', 'LegacyLaw', 'Scenario', 'SimResult', 'as_batch',
+__all__ = ['SCENARIOS', 'BodyResponse', 'ElementLaw', 'LegacyLaw', 'Scenario', 'SimResult',
+           'as_batch',
            'compile_law', 'crush_m', 'expm_batch', 'simulate', 'simulate_stepping']
 
 
@@ -47,8 +48,10 @@ def simulate(chain: Chain, k, c, scenario: Scenario, *, laws: Sequence[ElementLa
     res.stable &= valid
     bad = ~res.stable
     if bad.any():
-        arrays = (res.x, res.v, res.a) if outputs == 'all' else (res.body_accel_mps2,
-                                                                  res.deformation_m)
+        if outputs == 'all':
+            arrays = (res.x, res.v, res.a)
+        else:
+            arrays = (res.body_accel_mps2, res.deformation_m)
         for arr in arrays:
             arr[bad] = 0.0
     return res

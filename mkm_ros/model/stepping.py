@@ -55,11 +55,13 @@ class Run:
         self.h = scenario.dt_s / self.sub
         self.steps = (scenario.n_samples - 1) * self.sub + 1
         self.barrier = scenario.kind == 'barrier'
-        # [Phi | Gamma] of the free and the contact mode, (2, P, 2N, 3N)
+        self.front = np.ascontiguousarray(scenario.front_force(np.arange(self.steps) * self.h))
+
+    def step_matrices(self) -> np.ndarray:
+        """[Phi | Gamma] of the free and the contact mode, (2, P, 2N, 3N)."""
         modes = (False, True) if self.barrier else (False,)
         mats = [step_matrices(self.m, self.k, self.c, self.h, held) for held in modes]
-        self.mats = np.ascontiguousarray(np.stack(mats if self.barrier else mats * 2))
-        self.front = np.ascontiguousarray(scenario.front_force(np.arange(self.steps) * self.h))
+        return np.ascontiguousarray(np.stack(mats if self.barrier else mats * 2))
 
     @property
     def compiled(self) -> bool:
@@ -89,7 +91,7 @@ def simulate_stepping(chain: Chain, k, c, scenario: Scenario, laws: Sequence = (
 def _run_numpy(run: Run):
     """The reference loop. Returns time-first z (T, P, 2N), element forces (T, P, E), mass
     forces of the laws (T, P, N), contact (T, P) and alive (P,)."""
-    k, c, m = run.k, run.c, run.m
+    k, c = run.k, run.c
     p, e = k.shape
     n = e + 1
     s = 2 * n
@@ -106,7 +108,8 @@ def _run_numpy(run: Run):
     alive = run.valid.copy()
     extra = np.zeros((p, e))
     mass = np.zeros((p, n))
-    current = run.mats[int(run.barrier)].copy()  # [Phi | Gamma] of each row's contact mode
+    mats = run.step_matrices()
+    current = mats[int(run.barrier)].copy()  # [Phi | Gamma] of each row's contact mode
     with np.errstate(all='ignore'):  # a blowing-up candidate is flagged below, not warned about
         for step in range(run.steps):
             delta = z[:, :n - 1] - z[:, 1:n]
@@ -126,7 +129,7 @@ def _run_numpy(run: Run):
                     z[back, n - 1] = 0.0
                     z[back, s - 1] = 0.0
                     contact ^= flip
-                    current[flip] = run.mats[contact[flip].astype(np.intp), np.flatnonzero(flip)]
+                    current[flip] = mats[contact[flip].astype(np.intp), np.flatnonzero(flip)]
             if step % run.sub == 0:
                 col = step // run.sub
                 z_out[col] = z
