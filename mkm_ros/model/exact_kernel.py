@@ -26,9 +26,9 @@ FRACTION_BITS = 10  # contact changes are located to 1/1024 of a step
 
 
 def run(m, k, c, force_n, barrier, v0, h, steps, sub, n_out, full=True):
-    """Integrate P sets (k, c (P, E) checked). full: returns x, v, a as (P, T, N) views of
-    (N, T, P) arrays and contact (P, T); else body acceleration (P, T), crush (P, T) (see
-    ``result.crush_m``) and contact."""
+    """Integrate P sets (k, c (P, E) checked). full: returns x, v, a (P, T, N) and contact
+    (P, T); else body acceleration (P, T), crush (P, T) (see ``result.crush_m``) and
+    contact."""
     p, e = k.shape
     pad = -(-p // LANES) * LANES
     kt = np.ones((e, pad))
@@ -41,10 +41,13 @@ def run(m, k, c, force_n, barrier, v0, h, steps, sub, n_out, full=True):
         x, v, a = np.empty((1, n_out, pad)), np.empty((1, 1, 1)), np.empty((1, n_out, pad))
     contact = np.empty((n_out, pad), dtype=np.bool_)
     _batch(m, kt, ct, force_n, barrier, v0, h, steps, sub, x, v, a, contact, full)
+    # C order (P, T, N) like every SimResult: reductions downstream then give the same bits
+    # whichever path produced the arrays
     if not full:
-        return a[0, :, :p].T, x[0, :, :p].T, contact[:, :p].T
-    return (x[:, :, :p].transpose(2, 1, 0), v[:, :, :p].transpose(2, 1, 0),
-            a[:, :, :p].transpose(2, 1, 0), contact[:, :p].T)
+        return tuple(np.ascontiguousarray(arr.T) for arr in (a[0, :, :p], x[0, :, :p],
+                                                             contact[:, :p]))
+    return tuple(np.ascontiguousarray(arr[..., :p].transpose(2, 1, 0)) for arr in (x, v, a)) + (
+        np.ascontiguousarray(contact[:, :p].T),)
 
 
 @njit(error_model='numpy')
