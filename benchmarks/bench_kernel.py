@@ -7,9 +7,10 @@
    - strong NumPy: what a competent NumPy user writes (``strong_numpy_errors``): scipy's expm on
      the stacked swarm, then the whole swarm stepped with one matmul per time step, the barrier
      contact switched per step;
-   - ours: ``FitProblem.errors`` (mkm_ros.model: compiled exact path), cold (first budget in a
-     fresh process, imports and loading the cached kernels included) and warm; and the whole
-     in-process ``fit`` (PSO + polish-free fit, warm).
+   - ours: ``simulate(..., outputs='body')`` (the compiled exact path writing the body channels
+     a body-acceleration objective reads), cold (first budget in a fresh process, imports and
+     loading the cached kernels included) and warm; ``FitProblem.errors`` (today's objective,
+     which reads every mass: full outputs); and the whole in-process ``fit``.
 2. The stepping integrator on the diagnosis' workload: 5 candidate models x 40 particles in one
    batch, 4 substeps, the NHTSA barrier scenario, an elasto-plastic law per model: ours (compiled
    loop, the law's kernel), ours on its NumPy path, the implementation before the rewrite (loaded
@@ -44,12 +45,12 @@ ROOT = Path(__file__).resolve().parent.parent
 sys.path.insert(0, str(ROOT))
 
 from mkm_ros.config import default_config_path, load_settings  # noqa: E402
-from mkm_ros.data.acd import load_acd  # noqa: E402
+from mkm_ros.data.load import load_acd  # noqa: E402
 from mkm_ros.fitting.fit import BoundWarning, fit  # noqa: E402
 from mkm_ros.fitting.problem import build_problem  # noqa: E402
 from mkm_ros.model import jit  # noqa: E402
 from mkm_ros.model.laws import compile_law  # noqa: E402
-from mkm_ros.model.simulate import simulate_stepping  # noqa: E402
+from mkm_ros.model.simulate import simulate, simulate_stepping  # noqa: E402
 
 OLD_COMMIT = 'a25fedc'  # the model before the kernel rewrite
 
@@ -68,6 +69,16 @@ def swarm_batches(problem, seed: int = 1) -> list[np.ndarray]:
     opts = problem.pso
     return [10 ** rng.uniform(lo, hi, (opts.particles, lo.size))
             for _ in range(opts.iterations + 1)]
+
+
+def body_errors(problem, x: np.ndarray) -> np.ndarray:
+    """The body-acceleration RMSE of candidates x over the ACD window, from the body channels
+    only (``outputs='body'``)."""
+    k, c = problem.split(x)
+    res = simulate(problem.chain, k, c, problem.scenario, outputs='body')
+    tg, mask = problem.target, problem.target.mask
+    err = np.sqrt(np.mean((res.body_accel_mps2[:, mask] - tg.accel_mps2[mask]) ** 2, axis=1))
+    return np.where(res.stable, err, np.inf)
 
 
 def best_time(func, repeat: int) -> float:
@@ -174,12 +185,12 @@ COLD = """
 import sys, time
 t0 = time.perf_counter()
 sys.path.insert(0, {root!r})
-from benchmarks.bench_kernel import problem_for, swarm_batches
+from benchmarks.bench_kernel import body_errors, problem_for, swarm_batches
 problem = problem_for({kind!r})
 batches = swarm_batches(problem)
 t1 = time.perf_counter()
 for x in batches:
-    problem.errors(x)
+    body_errors(problem, x)
 print(time.perf_counter() - t1, t1 - t0)
 """
 
@@ -197,13 +208,15 @@ def budget(kind: str, args) -> None:
     batches = swarm_batches(problem)
     cold, setup = cold_time(kind)
     for x in batches[:2]:
-        problem.errors(x)  # warm
-    ours = best_time(lambda: [problem.errors(x) for x in batches], args.repeat)
+        body_errors(problem, x)  # warm
+        problem.errors(x)
+    ours = best_time(lambda: [body_errors(problem, x) for x in batches], args.repeat)
+    full = best_time(lambda: [problem.errors(x) for x in batches], args.repeat)
     strong = best_time(lambda: [strong_numpy_errors(problem, x) for x in batches],
                        max(1, args.repeat // 2))
     agree = max(float(np.nanmax(np.abs(np.where(np.isfinite(a), a, 0) - np.where(
         np.isfinite(b), b, 0)) / np.maximum(np.abs(b), 1e-9))) for a, b in (
-        (problem.errors(x), strong_numpy_errors(problem, x)) for x in batches[:3]))
+        (body_errors(problem, x), strong_numpy_errors(problem, x)) for x in batches[:3]))
     with warnings.catch_warnings():
         warnings.simplefilter('ignore', BoundWarning)
         fit_wall = best_time(lambda: fit(problem), args.repeat)
@@ -215,7 +228,9 @@ def budget(kind: str, args) -> None:
           f'{setup:.2f} s)')
     print(f'  strong NumPy   : {strong:8.4f} s   -> ours is {strong / ours:5.1f}x faster '
           f'(target >= 8x); errors agree to {agree:.1e} (relative)')
-    print(f'  ours, whole fit: {fit_wall:8.4f} s   (PSO + objective, in-process, warm)')
+    print(f'  ours, errors() : {full:8.4f} s   (FitProblem.errors: every mass written out, the '
+          'objective filters and weighs them)')
+    print(f'  ours, whole fit: {fit_wall:8.4f} s   (PSO + objective + polish, in-process, warm)')
     if args.naive_iterations > 0:
         naive, best = naive_fit_time(problem, args.naive_iterations)
         note = '' if args.naive_iterations == problem.pso.iterations else (

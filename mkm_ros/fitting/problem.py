@@ -166,9 +166,8 @@ class FitProblem:
         return simulate(self.chain, k, c, self.scenario, **kw)
 
     def errors(self, x: np.ndarray) -> np.ndarray:
-        """The PSO objective: (P, 2E) candidates → (P,) errors in m/s² (only the body channels
-        are simulated: outputs='body')."""
-        return self.score(self.simulate(x, outputs='body'))
+        """The PSO objective: (P, 2E) candidates → (P,) errors in m/s²."""
+        return self.score(self.simulate(x))
 
     def residuals(self, x: np.ndarray) -> np.ndarray:
         """The polish's objective: (P, 2E) candidates → (P, N) residual vectors, |r| = error."""
