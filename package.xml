@@ -23,6 +23,7 @@
   <exec_depend>python3-zstandard</exec_depend>
   <exec_depend>python3-dask</exec_depend>
   <exec_depend>python3-distributed</exec_depend>
+  <exec_depend>python3-pysindy-pip</exec_depend>
 
   <test_depend>python3-pytest</test_depend>
 

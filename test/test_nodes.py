@@ -19,10 +19,10 @@ from std_msgs.msg import String
 from std_srvs.srv import Trigger
 
 import rosutil
+from mkm_ros import diagnosis as fx
 from mkm_ros.config import default_config_path, load_settings
 from mkm_ros.data.load import load_acd
-from mkm_ros.diagnosis import effects as fx
-from mkm_ros.diagnosis.pipeline import DEFAULT_SUBSTEPS, data_cfc, run_diagnosis
+from mkm_ros.diagnosis import DEFAULT_SUBSTEPS, data_cfc, run_diagnosis
 from mkm_ros.fitting.fit import evaluate, fit
 from mkm_ros.fitting.problem import build_problem
 
@@ -334,7 +334,7 @@ def test_simulator_with_effects_is_the_diagnosis_model(tmp_path, monkeypatch):
             evaluate_srv = node.create_client(Trigger, '/simulator/evaluate')
             cases = [('effects', ['no_such_effect'], "effects: unknown effect 'no_such_effect'"),
                      ('effect_params', [5.0, 2.0], 'plastic_unloading.unload_ratio'),
-                     ('effect_params', [60.0], 'outside [1, 50]'),
+                     ('effect_params', [500.0], 'outside [1, 400]'),
                      ('filter_cfc', 61, 'filter_cfc'),
                      ('filter_cfc', 180, 'too low for CFC 180')]
             reply = call(ex, set_one, SetParameters.Request(

@@ -1,12 +1,12 @@
 """Find the physical effect the linear Kelvin chain lacks, from the residual of its fit.
 
-Fits the chain with PSO (as `mkm fit`), analyses the residual (data - model: phases,
-whiteness, cross-correlation with model signals, spectrum), ranks the library's candidate
-effects (plastic_unloading, progressive_stiffness, crush_force_plateau, rate_dependent_damping,
-time_offset) by first-order evidence, refits the chain extended by each, and accepts an effect
-only when it lowers the acceleration RMSE by >= 10 % and the BIC on the effective sample size
-by >= 10 without worsening the held-out crush. Prints the verdict; --json writes every number,
---report DIR a Markdown report with PNG plots.
+Fits the chain (as `mkm fit`) and polishes it, measures the floor the data allow (redundant
+sensors, else the pre-trigger record), analyses the residual, refits the chain extended by each
+effect of the library, and accepts an effect only when it lowers the acceleration RMSE by
+>= 10 % and the BIC on the effective sample size by >= 10 without worsening the held-out
+signals. Prints the verdict; --json writes every number, --report DIR a Markdown report with
+PNG plots. Records too short to judge end with status insufficient_data and exit 2 (the JSON
+is still written).
 """
 from __future__ import annotations
 
@@ -15,12 +15,10 @@ from pathlib import Path
 
 from mkm_ros.cli.common import (add_config_arguments, outputs_from_args, problem_from_args,
                                 progress_bar, settings_from_args)
-from mkm_ros.diagnosis.pipeline import DEFAULT_SUBSTEPS, run_diagnosis, summary_lines, write_report
+from mkm_ros.diagnosis import DEFAULT_SUBSTEPS, run_diagnosis
 from mkm_ros.errors import InputError
+from mkm_ros.reporting.diagnosis import REPORT_FILES, summary_lines, write_report
 from mkm_ros.reporting.progress import info
-
-REPORT_FILES = ('diagnosis.md', 'diagnosis_acceleration.png', 'diagnosis_deformation.png',
-                'diagnosis_residual.png', 'diagnosis_candidates.png')
 
 
 def add_arguments(p) -> None:
@@ -72,4 +70,6 @@ def run(args) -> int:
         out.add_json(json_path, result.to_json())
     for f in out.commit():
         info(f'wrote {f}')
+    if result.status == 'insufficient_data':
+        raise InputError(result.message)
     return 0

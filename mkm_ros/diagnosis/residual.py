@@ -15,13 +15,20 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
+from scipy import stats
+
 from mkm_ros.signals.cfc import MINUS_3DB_RATIO
 
 Z99 = 2.58  # two-sided 99 % normal quantile of the whiteness bounds
+WHITE_P = 0.01  # Ljung-Box: a residual is white unless p < 1 % (one test, not one per lag)
+FLOOR_FACTOR = 1.5  # "at the floor": residual RMS within 1.5x the floor the data allow
 MAX_LAG_S = 0.015  # cross-correlations look this far (s) either way
-PRE_TRIGGER_GUARD_S = 1.0  # / CFC: the phaseless filter smears the pulse this far before t = 0
-MIN_PRE_SAMPLES = 50
-STRUCTURED_NOISE_RATIO = 2.0  # residual RMS above this many noise RMS is more than noise
+# pre-trigger samples left out, in units of 1/CFC seconds: before t = 0 the phaseless filter
+# smears the pulse's onset (a 400 m/s² rise in 10 ms leaks < 0.5 m/s² beyond 0.4/CFC); at the
+# record's start its start-up transient (time constant 0.11/CFC, signals.cfc) dies out
+PRE_TRIGGER_GUARD_END = 0.4
+PRE_TRIGGER_GUARD_START = 0.25
+MIN_PRE_SAMPLES = 20
 DEFAULT_CFC = 60
 
 SIGNALS = {
@@ -41,7 +48,8 @@ class Noise:
 
     rms_mps2: standard deviation (None when the data has no usable pre-trigger record);
     rho: lag-one autocorrelation on the model grid; n_eff: effective number of independent
-    samples in the scored window; method: how they were found.
+    samples in the scored window; method: how they were found; pre_n_eff: effective samples
+    of the pre-trigger record (its length over the noise's correlation length).
     """
 
     rms_mps2: float | None
@@ -49,6 +57,7 @@ class Noise:
     n: int
     n_eff: float
     method: str
+    pre_n_eff: float = 0.0
 
     @property
     def decimation(self) -> int:
@@ -57,31 +66,34 @@ class Noise:
 
 
 def estimate_noise(acd, dt_model_s: float, n: int) -> Noise:
-    """Noise level and correlation from the ACD's pre-trigger samples, leaving out 1/CFC
-    seconds at both ends (the filter's start-up and the smeared onset of the pulse).
+    """Noise level of the ACD channel from its pre-trigger samples, and the effective number
+    of independent samples of the scored window.
 
-    The CFC class of the channel comes from metadata 'accel_cfc' (default 60). Without at least
-    50 pre-trigger samples the correlation follows from the class alone: white noise through
-    the filter decorrelates after about 1 / (2 f_3dB), so N_eff = N · min(1, 2 f_3dB dt).
+    N_eff comes from the channel's CFC class (metadata 'accel_cfc', default 60): a channel
+    filtered to f_3dB carries at most 2 f_3dB independent samples per second, so
+    N_eff = N · min(1, 2 f_3dB dt) on the model grid; a short pre-trigger record would measure
+    its correlation too loosely to do better. The noise level is the standard deviation of the
+    pre-trigger samples, leaving out PRE_TRIGGER_GUARD_END/CFC s before t = 0 (the filter's
+    smear of the onset) and PRE_TRIGGER_GUARD_START/CFC s at the start (its start-up); with
+    fewer than MIN_PRE_SAMPLES left there is none.
     """
     try:
         cfc = int(float(acd.metadata.get('accel_cfc', DEFAULT_CFC)))
     except ValueError:
         cfc = DEFAULT_CFC
-    guard = PRE_TRIGGER_GUARD_S / cfc
-    pre = (acd.t_s < -guard) & (acd.t_s > acd.t_s[0] + guard)
+    f3db = MINUS_3DB_RATIO * cfc
+    n_eff = max(n * min(1.0, 2.0 * f3db * dt_model_s), 2.0)
+    rho = (1.0 - n_eff / n) / (1.0 + n_eff / n)
+    pre = (acd.t_s < -PRE_TRIGGER_GUARD_END / cfc) & (
+        acd.t_s > acd.t_s[0] + PRE_TRIGGER_GUARD_START / cfc)
     if pre.sum() >= MIN_PRE_SAMPLES:
         x = acd.accel_mps2[pre] - acd.accel_mps2[pre].mean()
         rms = float(np.std(x))
-        lag = max(1, int(round(dt_model_s / acd.dt_s)))
-        if rms > 0 and lag < x.size // 4:
-            rho = float(np.clip(np.dot(x[:-lag], x[lag:]) / np.dot(x, x), 0.0, 0.99))
-            n_eff = n * (1.0 - rho) / (1.0 + rho)
-            return Noise(rms, rho, n, max(n_eff, 2.0), 'pre-trigger record')
-    f3db = MINUS_3DB_RATIO * cfc
-    n_eff = n * min(1.0, 2.0 * f3db * dt_model_s)
-    rho = (1.0 - n_eff / n) / (1.0 + n_eff / n)
-    return Noise(None, rho, n, max(n_eff, 2.0), f'CFC {cfc} bandwidth')
+        if rms > 0:
+            tau = correlation_length_s(x, acd.dt_s)
+            return Noise(rms, rho, n, n_eff, f'pre-trigger record; N_eff from CFC {cfc}',
+                         max(x.size * acd.dt_s / tau, 1.0))
+    return Noise(None, rho, n, n_eff, f'CFC {cfc} bandwidth')
 
 
 def model_signals(sim, index: int, mask: np.ndarray) -> dict[str, np.ndarray]:
@@ -145,12 +157,16 @@ class ResidualAnalysis:
     residual_mps2: np.ndarray
     rms_mps2: float
     noise: Noise
-    noise_ratio: float | None  # residual RMS / noise RMS
+    floor_mps2: float | None  # what a model cannot be expected to beat (diagnosis.floor)
+    floor_ratio: float | None  # residual RMS / floor
+    floor_upper_mps2: float | None  # the floor's 99 % upper confidence limit
     phases: dict[str, Phase]
     decimation: int
     bound: float  # whiteness / independence bound +-2.58/sqrt(N) on the decimated residual
     acf: np.ndarray  # autocorrelation at lags 1.. of the decimated residual
     acf_outside: int  # lags outside the bound
+    ljung_box_p: float  # p-value of the Ljung-Box Q over the same lags
+    correlation_s: float  # correlation length: first lag where the autocorrelation < 1/e
     xcorr: dict[str, dict]  # signal -> {'r': value, 'lag_s': s, 'outside': bool}
     frequency_hz: np.ndarray = field(repr=False)
     power: np.ndarray = field(repr=False)
@@ -159,24 +175,30 @@ class ResidualAnalysis:
 
     @property
     def white(self) -> bool:
-        return self.acf_outside == 0
+        """The Ljung-Box test does not reject whiteness at WHITE_P."""
+        return self.ljung_box_p >= WHITE_P
+
+    @property
+    def at_floor(self) -> bool:
+        """Residual RMS within FLOOR_FACTOR of the floor's upper confidence limit (False
+        without a floor)."""
+        return (self.floor_upper_mps2 is not None
+                and self.rms_mps2 <= FLOOR_FACTOR * self.floor_upper_mps2)
 
     @property
     def structured(self) -> bool:
-        """More than noise: above twice the noise level, or (noise unknown) not white."""
-        if self.noise_ratio is not None:
-            return self.noise_ratio > STRUCTURED_NOISE_RATIO
-        return not self.white or any(x['outside'] for x in self.xcorr.values())
+        """More than the data's floor, or not white; True when no floor is known."""
+        return not (self.at_floor and self.white)
 
     def summary(self) -> str:
         """One line saying where the residual lives and what it follows."""
         parts = [f'RMS {self.rms_mps2:.2f} m/s²']
-        if self.noise_ratio is not None:
-            parts.append(f'{self.noise_ratio:.1f}x the noise')
+        if self.floor_ratio is not None:
+            parts.append(f'{self.floor_ratio:.1f}x the floor')
         main = max(self.phases.items(), key=lambda kv: kv[1].energy_share)
         parts.append(f'{100 * main[1].energy_share:.0f} % of it in the {main[0]} phase')
-        parts.append(f'{self.acf_outside}/{self.acf.size} autocorrelation lags outside '
-                     f'+-{self.bound:.2f}')
+        parts.append(f'Ljung-Box p = {self.ljung_box_p:.2g} '
+                     f'({"white" if self.white else "not white"})')
         top = sorted(self.xcorr.items(), key=lambda kv: -abs(kv[1]['r']))[:2]
         parts.append('follows ' + ', '.join(f"{n} (r = {v['r']:+.2f})" for n, v in top))
         parts.append(f'dominant {self.dominant_hz:.0f} Hz')
@@ -186,14 +208,18 @@ class ResidualAnalysis:
         return {
             'rms_mps2': self.rms_mps2,
             'noise_rms_mps2': self.noise.rms_mps2,
-            'noise_ratio': self.noise_ratio,
+            'floor_mps2': self.floor_mps2,
+            'floor_ratio': self.floor_ratio,
+            'floor_upper_mps2': self.floor_upper_mps2,
+            'at_floor': self.at_floor,
             'noise_method': self.noise.method,
             'n': self.noise.n, 'n_eff': self.noise.n_eff, 'noise_rho': self.noise.rho,
             'structured': self.structured,
             'phases': {k: vars(v) for k, v in self.phases.items()},
             'whiteness': {'decimation': self.decimation, 'bound': self.bound,
                           'acf': [float(a) for a in self.acf], 'outside': self.acf_outside,
-                          'white': self.white},
+                          'ljung_box_p': self.ljung_box_p, 'white': self.white,
+                          'correlation_s': self.correlation_s},
             'cross_correlation': self.xcorr,
             'spectrum': {'dominant_hz': self.dominant_hz, 'dominant_share': self.dominant_share},
             'summary': self.summary(),
@@ -214,8 +240,22 @@ def phase_times(t: np.ndarray, accel_data: np.ndarray, v0: float,
     return float(t[k_max]), float(t[k_end])
 
 
+def correlation_length_s(r: np.ndarray, dt_s: float) -> float:
+    """First lag (s) at which the autocorrelation of r falls below 1/e (the record's length if
+    it never does)."""
+    x = np.asarray(r, float) - np.mean(r)
+    n = x.size
+    spec = np.fft.rfft(x, 2 * n)
+    acov = np.fft.irfft(spec * np.conj(spec))[:n]
+    if acov[0] <= 0:
+        return dt_s
+    below = np.flatnonzero(acov / acov[0] < np.exp(-1.0))
+    return float((below[0] if below.size else n) * dt_s)
+
+
 def analyse(t: np.ndarray, residual: np.ndarray, signals: dict, noise: Noise,
-            times: tuple[float, float]) -> ResidualAnalysis:
+            times: tuple[float, float], floor_mps2: float | None = None,
+            floor_upper_mps2: float | None = None) -> ResidualAnalysis:
     """Analyse ``residual`` (m/s², on ``t``) against ``signals`` (model_signals) and ``noise``.
 
     times: (dynamic crush, end of rebound) in s, from phase_times: loading before the first,
@@ -238,6 +278,8 @@ def analyse(t: np.ndarray, residual: np.ndarray, signals: dict, noise: Noise,
     bound = Z99 / np.sqrt(n_dec)
     lags = max(1, min(20, n_dec // 4))
     acf = _acf(rd, lags)
+    q_stat = n_dec * (n_dec + 2) * np.sum(acf ** 2 / (n_dec - np.arange(1, lags + 1)))
+    lb_p = float(stats.chi2.sf(q_stat, lags))
     dt = t[1] - t[0]
     max_lag = max(1, int(round(MAX_LAG_S / (dt * q))))
     xcorr = {}
@@ -259,6 +301,9 @@ def analyse(t: np.ndarray, residual: np.ndarray, signals: dict, noise: Noise,
     f0 = float(freq[k])
     band = (freq >= 0.8 * f0) & (freq <= 1.2 * f0)
     share = float(power[band].sum() / power.sum()) if power.sum() > 0 else 0.0
-    ratio = rms / noise.rms_mps2 if noise.rms_mps2 else None
-    return ResidualAnalysis(t, r, rms, noise, ratio, phases, q, float(bound), acf,
-                            int(np.sum(np.abs(acf) > bound)), xcorr, freq, power, f0, share)
+    ratio = rms / floor_mps2 if floor_mps2 else None
+    upper = floor_upper_mps2 if floor_upper_mps2 is not None else floor_mps2
+    return ResidualAnalysis(t, r, rms, noise, floor_mps2, ratio, upper, phases, q, float(bound),
+                            acf,
+                            int(np.sum(np.abs(acf) > bound)), lb_p,
+                            correlation_length_s(r, dt), xcorr, freq, power, f0, share)

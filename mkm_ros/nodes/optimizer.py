@@ -16,7 +16,7 @@ At the end the best parameters are set on the first simulator, which streams a f
 (kind 'final') at final_real_time_factor; RESULT (transient local) and result_json get the
 JSON of `mkm fit --json` plus a 'ros' section.
 
-With diagnose:=true the fit is then diagnosed in this process (mkm_ros.diagnosis.pipeline.
+With diagnose:=true the fit is then diagnosed in this process (mkm_ros.diagnosis.
 run_diagnosis with the fit as its baseline, the budget of pso.*, diagnosis_substeps; its
 thousands of candidate evaluations use the core's batch simulation, not the graph), the
 verdict is logged, and the first simulator streams two more runs at final_real_time_factor:
@@ -54,17 +54,17 @@ from rclpy.parameter import parameter_value_to_python
 from std_msgs.msg import Float64, String
 from std_srvs.srv import Trigger
 
+from mkm_ros import diagnosis as fx
 from mkm_ros.config import SCHEMA, load_settings
 from mkm_ros.data.load import input_files, load_acd
-from mkm_ros.diagnosis import effects as fx
-from mkm_ros.diagnosis.pipeline import (DEFAULT_SUBSTEPS, DiagnosisResult, data_cfc,
-                                        run_diagnosis, summary_lines, write_report)
+from mkm_ros.diagnosis import DEFAULT_SUBSTEPS, DiagnosisResult, data_cfc, run_diagnosis
 from mkm_ros.errors import InputError
 from mkm_ros.fitting.fit import FitResult, evaluate
 from mkm_ros.fitting.problem import build_problem, score
 from mkm_ros.fitting.pso import Swarm
 from mkm_ros.nodes import interface as api
 from mkm_ros.nodes.simulator import schema_names
+from mkm_ros.reporting.diagnosis import summary_lines, write_report
 from mkm_ros.reporting.output import check_output, write_json
 from mkm_ros.reporting.summary import fit_summary_lines
 

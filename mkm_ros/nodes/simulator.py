@@ -57,10 +57,10 @@ from std_msgs.msg import String
 from std_srvs.srv import Trigger
 
 from mkm_ros import __version__
+from mkm_ros import diagnosis as fx
 from mkm_ros.config import SCHEMA, c_name, k_name, load_settings
 from mkm_ros.data.load import load_acd
-from mkm_ros.diagnosis import effects as fx
-from mkm_ros.diagnosis.pipeline import DEFAULT_SUBSTEPS
+from mkm_ros.diagnosis import DEFAULT_SUBSTEPS
 from mkm_ros.errors import InputError
 from mkm_ros.fitting.problem import FitProblem, build_problem
 from mkm_ros.nodes import interface as api
@@ -85,24 +85,16 @@ def time_msg(ns: int) -> Time:
 class Extension:
     """The chain's extension by library effects. model None: the plain linear chain."""
 
-    effects: tuple           # mkm_ros.diagnosis.effects.Effect objects
+    effects: tuple           # mkm_ros.diagnosis.get(name) objects
     params: np.ndarray       # (sum of n_params,) SI, effect order
     cfc: int                 # 0 = unfiltered
     substeps: int
     model: fx.ExtendedModel | None
 
-    def by_effect(self) -> dict[str, np.ndarray]:
-        out, j = {}, 0
-        for e in self.effects:
-            out[e.name] = self.params[j:j + e.n_params]
-            j += e.n_params
-        return out
-
     def parameters(self) -> dict[str, float]:
         """{'<effect>.<param>': value} in effect order."""
-        by_effect = self.by_effect()
-        return {f'{e.name}.{n}': float(v) for e in self.effects
-                for n, v in zip(e.param_names, by_effect[e.name])}
+        names = [f'{e.name}.{n}' for e in self.effects for n in e.param_names]
+        return {n: float(v) for n, v in zip(names, self.params)}
 
     def event(self) -> dict:
         return {'effects': [e.name for e in self.effects],
@@ -299,7 +291,7 @@ class Simulator(Node):
         model = self._ext.model
         if model is None:
             return self._problem.simulate(self._x[None, :])
-        return model.simulate(model.vector(self._x, self._ext.by_effect()))
+        return model.simulate(model.vector(self._x, model.effect_values(self._ext.params)))
 
     def _current_parameters(self) -> dict:
         """k1.., c1.. and '<effect>.<param>' values of the current set (SI)."""

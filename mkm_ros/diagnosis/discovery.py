@@ -1,0 +1,207 @@
+"""Discovery beyond the library: a sparse force law fitted to the data's own force-crush curve.
+
+When no library effect explains the residual, the diagnosis looks for the law in the data.
+The force the structure carries is implied by the measurements: the barrier force where the
+test has load cells (F = -barrier force, compressive positive, N), else the body acceleration
+times the vehicle mass (F = -M·a1, the rigid-body estimate). Against the crush D (the body's
+travel since contact, m), its rate V (m/s) and the largest crush so far Dmax, a candidate basis
+of compression and rate terms (``BASIS``: powers of D, V and V|V|, the sign of V, loading and
+unloading switches, gap-activated terms max(D - g, 0) at gaps across the measured crush) is
+regressed sparsely with pysindy's STLSQ (sequentially thresholded least squares, refit on the
+support; columns normalised), over a path of thresholds; the support with the lowest BIC on
+the effective sample size is the discovered law.
+
+The law then enters the chain as an effect (``DiscoveredLaw``): a load path between the body
+and the front mass carrying gain·F(D, V, Dmax), D = x1 - xN, refitted with the chain's k and c
+(the gain switches it off at 0, so the extended model nests the linear chain) and judged by the
+same rules as a library effect, its BIC counting every fitted coefficient.
+"""
+from __future__ import annotations
+
+import numpy as np
+
+from mkm_ros.model.extended import Effect, EffectParam
+from mkm_ros.model.laws import compile_law
+from mkm_ros.signals.cfc import MINUS_3DB_RATIO
+
+THRESHOLDS = np.geomspace(0.05, 3.0, 16)  # STLSQ thresholds: coefficients of unit-norm terms
+#                                          fitted to the unit-norm force
+GAPS = (0.25, 0.5, 0.75)  # gap-activated terms at these fractions of the measured crush
+N_TERMS = 11
+LINEAR_TERMS = (0, 3)  # D and V: what the chain's own springs and dampers already are
+
+
+def _features(d, v, dmax, crush: float) -> np.ndarray:
+    """The basis (T, N_TERMS) in SI units; the order of ``BASIS``."""
+    load = (v > 0).astype(float)
+    cols = [d, d ** 2, d ** 3, v, v * np.abs(v), np.sign(v), load * d,
+            (1.0 - load) * (dmax - d)] + [np.maximum(d - g * crush, 0.0) for g in GAPS]
+    return np.column_stack(cols)
+
+
+BASIS = (('D', 'N/m', 'crush'), ('D^2', 'N/m²', 'crush squared'),
+         ('D^3', 'N/m³', 'crush cubed'), ('V', 'N·s/m', 'crush rate (damping)'),
+         ('V|V|', 'N·s²/m²', 'crush rate squared (quadratic damping)'),
+         ('sign(V)', 'N', 'a constant force against the crush motion (folding friction)'),
+         ('[V>0]·D', 'N/m', 'stiffness while loading only'),
+         ('[V<=0]·(Dmax-D)', 'N/m', 'elastic recovery while unloading, from the largest crush'),
+         ) + tuple((f'max(D-{g:g}C,0)', 'N/m', f'a gap closing at {100 * g:.0f} % of the '
+                    f'measured crush C') for g in GAPS)
+
+
+def implied_force(problem) -> dict | None:
+    """The structure's force (N, compressive positive), crush D (m) and its rate V (m/s) on the
+    model grid while the car is in contact; None when the data cannot give them."""
+    tg = problem.target
+    m = tg.mask
+    dt = problem.scenario.dt_s
+    a = tg.accel_mps2[m]
+    v = problem.v0_mps + np.concatenate([[0.0], np.cumsum(0.5 * (a[1:] + a[:-1]) * dt)])
+    d = tg.deformation_m[m] if tg.deformation_m is not None else np.concatenate(
+        [[0.0], np.cumsum(0.5 * (v[1:] + v[:-1]) * dt)])
+    barrier = tg.signals.get('barrier_force') if hasattr(tg, 'signals') else None
+    body_cfc = tg.signals['body_accel'].cfc if hasattr(tg, 'signals') else None
+    if barrier is not None and problem.scenario.kind == 'barrier' and barrier.mask[m].all():
+        force, source, cfc = -barrier.data[m], 'barrier_force', barrier.cfc or body_cfc
+    else:
+        force, source, cfc = -problem.chain.total_mass_kg * a, 'body_accel x vehicle mass', \
+            body_cfc
+    # in contact: up to the end of the rebound (velocity at its minimum after the crush)
+    k_max = int(np.argmax(d))
+    end = k_max + int(np.argmin(v[k_max:])) + 1
+    if end < 20:
+        return None
+    return {'d': d[:end], 'v': v[:end], 'force': force[:end], 'source': source,
+            'crush': float(d.max()), 'cfc': cfc}
+
+
+def discover(problem) -> dict | None:
+    """The sparse law of the implied force (module docstring), or None (no data, no law).
+    Returns {terms: [(index, coefficient)], crush, source, rmse_N, linear (only D and V: a
+    linear spring and damper, which the chain already has), formula_text, formula_symbols,
+    terms_json}."""
+    import pysindy as ps  # only the discovery step needs it
+
+    data = implied_force(problem)
+    if data is None:
+        return None
+    d, v, f = data['d'], data['v'], data['force']
+    theta = _features(d, v, np.maximum.accumulate(d), data['crush'])
+    n = f.size
+    scale = float(np.linalg.norm(f)) or 1.0  # the force as a unit vector: thresholds then
+    fits = []                                # compare terms by their share of it
+    for thr in THRESHOLDS:
+        opt = ps.STLSQ(threshold=thr, alpha=1e-9, normalize_columns=True, max_iter=50)
+        opt.fit(theta, f / scale)
+        coef = scale * np.asarray(opt.coef_, float).reshape(-1)
+        if np.any(coef):
+            fits.append(coef)
+    if not fits:
+        return None
+    # effective samples of the force curve: a channel filtered to f_3dB carries 2 f_3dB
+    # independent samples per second (the same rule as the diagnosis' N_eff); the BIC on them
+    # keeps a law from chasing the curve's wiggles with collinear terms
+    f3db = MINUS_3DB_RATIO * (data['cfc'] or 60)
+    n_e = max(min(n, 2.0 * f3db * n * problem.scenario.dt_s), 5.0)
+    best = None
+    for coef in fits:
+        rss = float(np.sum((theta @ coef - f) ** 2))
+        p = int(np.count_nonzero(coef))
+        bic = n_e * np.log(max(rss, 1e-300) / n) + p * np.log(n_e)
+        if best is None or bic < best[0]:
+            best = (bic, coef, rss)
+    if best is None:
+        return None
+    _, coef, rss = best
+    terms = [(int(i), float(coef[i])) for i in np.flatnonzero(coef)]
+    return dict(terms=terms, crush=data['crush'], source=data['source'],
+                rmse_N=float(np.sqrt(rss / n)),
+                linear=all(i in LINEAR_TERMS for i, _ in terms), **describe(terms))
+
+
+def describe(terms) -> dict:
+    """The law in words, in symbols and as JSON terms."""
+    sym = ' + '.join(f'{c:.4g}*{BASIS[i][0]}' for i, c in terms).replace('+ -', '- ')
+    words = '; '.join(f'{c:.4g} {BASIS[i][1]} x {BASIS[i][2]}' for i, c in terms)
+    return {'formula_symbols': f'F = {sym}',
+            'formula_text': f'structure force F (N, compressive) = sum of: {words} (D crush, '
+                            'V crush rate, Dmax largest crush so far, C measured crush)',
+            'terms_json': [{'term': BASIS[i][0], 'coefficient': c, 'unit': BASIS[i][1],
+                            'meaning': BASIS[i][2]} for i, c in terms]}
+
+
+def discovered_force(t_s, h_s, x, v, delta, ddelta, k, c, params, state, element_out,
+                     mass_out):
+    """gain·F(D, V, Dmax) between the body and the front mass (a force pair on m1 and mN),
+    D = x1 - xN, V = v1 - vN. state = [Dmax, crush C, coefficient per term (N_TERMS),
+    substep limit] per row; params = [gain]."""
+    n = x.shape[1]
+    dd = x[:, 0] - x[:, n - 1]
+    vv = v[:, 0] - v[:, n - 1]
+    dmax = np.maximum(state[:, 0], dd)
+    state[:, 0] = dmax
+    crush = state[:, 1]
+    load = np.where(vv > 0.0, 1.0, 0.0)
+    f = (state[:, 2] * dd + state[:, 3] * dd * dd + state[:, 4] * dd * dd * dd
+         + state[:, 5] * vv + state[:, 6] * vv * np.abs(vv) + state[:, 7] * np.sign(vv)
+         + state[:, 8] * load * dd + state[:, 9] * (1.0 - load) * (dmax - dd)
+         + state[:, 10] * np.maximum(dd - GAPS[0] * crush, 0.0)
+         + state[:, 11] * np.maximum(dd - GAPS[1] * crush, 0.0)
+         + state[:, 12] * np.maximum(dd - GAPS[2] * crush, 0.0))
+    f = params[:, 0] * f / state[:, 13]
+    mass_out[:, 0] -= f
+    mass_out[:, n - 1] += f
+
+
+class DiscoveredLawKernel:
+    """``discovered_force`` as a law for the stepping integrator."""
+
+    n_params = 1
+    force = staticmethod(discovered_force)
+    kernel = staticmethod(compile_law(discovered_force))
+
+    def __init__(self, ctx, coefficients: np.ndarray, crush: float):
+        self.ctx, self.coef, self.crush = ctx, coefficients, crush
+
+    def init_state(self, k, c, params):
+        rows = k.shape[0]
+        m = self.ctx.masses_kg
+        red = m[0] * m[-1] / (m[0] + m[-1])
+        kx = abs(self.coef[0]) + abs(self.coef[6]) + abs(self.coef[7]) + sum(
+            abs(self.coef[8 + j]) for j in range(len(GAPS)))
+        cx = abs(self.coef[3])
+        limit = max(1.0, (kx * self.ctx.h_s ** 2 + cx * self.ctx.h_s) / red / 4.0)
+        return np.column_stack([np.zeros(rows), np.full(rows, self.crush),
+                                np.tile(self.coef, (rows, 1)), np.full(rows, limit)])
+
+
+class DiscoveredLaw(Effect):
+    """The law found by ``discover`` as an effect of the chain (module docstring): a data-
+    driven lumped force-crush law in the spirit of Kamal's body-to-barrier spring, its shape
+    from sparse identification (Brunton, Proctor, Kutz 2016, SINDy; de Silva et al. 2020,
+    pysindy)."""
+
+    name = 'discovered'
+    meaning = 'a force law of crush and crush rate found in the data by sparse regression'
+    reference = 'Brunton, Proctor, Kutz 2016 (SINDy); Kamal 1970 (SAE 700414)'
+    # bounds: 0 switches it off; 2 carries twice the force the data imply
+    params = (EffectParam('gain', '1', 0.0, 2.0, False, 0.0,
+                          'share of the discovered force law the chain carries in parallel'),)
+    signal = 'loading'
+
+    def __init__(self, found: dict):
+        self.found = found
+        self.coefficients = np.zeros(N_TERMS)
+        for i, c in found['terms']:
+            self.coefficients[i] = c
+
+    @property
+    def n_fitted(self) -> int:
+        """Parameters the data fitted: the gain and every coefficient of the law."""
+        return 1 + len(self.found['terms'])
+
+    def probes(self, scales):
+        return np.array([[0.5], [1.0]])
+
+    def law(self, ctx):
+        return DiscoveredLawKernel(ctx, self.coefficients, self.found['crush'])

@@ -1,0 +1,118 @@
+"""Crush-force shape: progressive stiffness (bottoming out) and a crush-force plateau."""
+from __future__ import annotations
+
+import numpy as np
+
+from mkm_ros.model.extended import Effect, EffectParam
+from mkm_ros.model.laws import compile_law
+
+
+def progressive_force(t_s, h_s, x, v, delta, ddelta, k, c, params, state, element_out,
+                      mass_out):
+    """Bottoming out: beyond an onset compression d0 (m, one for all elements) an element
+    carries b·k·d0·((delta - d0)/d0)^n more, elastically: a stiffness step (n = 1) or a
+    hardening power law (n > 1). state = [d0 (1), n (1), b·k limited for the substep (E)]."""
+    d0 = state[:, :1]
+    over = np.maximum(delta - d0, 0.0) / d0
+    element_out += state[:, 2:] * d0 * over ** state[:, 1:2]
+
+
+def plateau_force(t_s, h_s, x, v, delta, ddelta, k, c, params, state, element_out, mass_out):
+    """Rails folding at a nearly constant force: an elastic-plastic spring with linear
+    hardening. The spring force k·(delta - dp) of an element is elastic up to the plateau force
+    F (N, one value for every element, as for elements in series); beyond it the element
+    crushes with the tangent stiffness h·k (h = 0: a flat plateau), its permanent set dp
+    growing as dp = (1 - h)(delta - F/k); below it, it unloads and reloads elastically with k.
+    state = [dp (E), F/k (E), h (1)]; the law cancels part of k: stable without a limit."""
+    e = delta.shape[1]
+    dp = np.maximum(state[:, :e], (1.0 - state[:, 2 * e:]) * (delta - state[:, e:2 * e]))
+    state[:, :e] = dp
+    element_out -= k * dp
+
+
+class ProgressiveStiffnessLaw:
+    """``progressive_force`` as a law; params (P, 3) [d0, b, n]."""
+
+    n_params = 3
+    force = staticmethod(progressive_force)
+    kernel = staticmethod(compile_law(progressive_force))
+
+    def __init__(self, ctx):
+        self.ctx = ctx
+
+    def init_state(self, k, c, params):
+        bk = params[:, 1:2] * k
+        bk = bk / np.maximum(1.0, self.ctx.stiffness(kx=params[:, 2:3] * bk))
+        return np.hstack([params[:, :1], params[:, 2:3], bk])
+
+
+class CrushForcePlateauLaw:
+    """``plateau_force`` as a law; params (P, 2) [F, h]."""
+
+    n_params = 2
+    force = staticmethod(plateau_force)
+    kernel = staticmethod(compile_law(plateau_force))
+
+    def __init__(self, ctx):
+        self.ctx = ctx
+
+    def init_state(self, k, c, params):
+        return np.hstack([np.zeros_like(k), params[:, :1] / k, params[:, 1:2]])
+
+
+class ProgressiveStiffness(Effect):
+    """Piecewise-linear stiffening beyond a crush threshold (Munyazikwiye, Karimi, Robbersmyr
+    2017, "A mathematical model for vehicle-occupant frontal crash using genetic algorithm";
+    Huang 2002 ch. 4: the engine reaching the firewall, bottoming out)."""
+
+    name = 'progressive_stiffness'
+    meaning = ('progressive stiffness (bottoming out): an element stiffens beyond an onset '
+               'compression, e.g. when the engine reaches the firewall')
+    reference = 'Munyazikwiye et al. 2017; Huang 2002 ch. 4'
+    # bounds: onset from a few mm to the 1 m of a crumple zone; extra stiffness from 1 % to
+    # 100x the element's own (a rigid block behind the structure); exponent 1 (a stiffness
+    # step, a gap closing) to 4 (a steep power-law hardening)
+    params = (EffectParam('onset_m', 'm', 0.005, 1.0, True, 1.0,
+                          'compression of an element beyond which it stiffens'),
+              EffectParam('stiffening', '1', 0.01, 100.0, True, 0.01,
+                          'extra force at twice the onset, as a multiple of k x onset'),
+              EffectParam('exponent', '1', 1.0, 4.0, True, 1.0,
+                          'power of the extra force in the compression beyond the onset'))
+    signal = 'crush_beyond_threshold'
+
+    def probes(self, scales):
+        # onsets across the compression the reference reaches, with the stiffness doubled
+        dmax = scales['max_compression_m']
+        return self.clip(np.array([[0.4 * dmax, 1.0, 1.0], [0.6 * dmax, 1.0, 1.0],
+                                   [0.8 * dmax, 1.0, 1.0], [0.5 * dmax, 1.0, 2.0]]))
+
+    def law(self, ctx):
+        return ProgressiveStiffnessLaw(ctx)
+
+
+class CrushForcePlateau(Effect):
+    """Elastic-plastic elements with linear hardening (bilinear, the standard 1-D plasticity
+    law): axial folding of thin-walled rails at a nearly constant mean crush force (Huang 2002
+    ch. 4; Pawlus et al. 2010); a flat plateau at h = 0, a folding force plus a stiffness above
+    it at h > 0."""
+
+    name = 'crush_force_plateau'
+    meaning = ('crush force plateau: structure folding at a roughly constant force while an '
+               'element is being crushed (elastic-perfectly-plastic elements)')
+    reference = 'Huang 2002 ch. 4; Pawlus, Karimi, Robbersmyr 2010'
+    # bounds: 10 kN (a light bracket folds) to 10 MN (ten times any car's barrier force peak);
+    # hardening 0 (a flat plateau) to 0.9 (nearly elastic)
+    params = (EffectParam('plateau_force_N', 'N', 1.0e4, 1.0e7, True, 1.0e7,
+                          'spring force at which an element folds and keeps crushing'),
+              EffectParam('hardening', '1', 0.0, 0.9, False, 0.0,
+                          'stiffness while folding, as a share of the element k'))
+    signal = 'loading'
+
+    def probes(self, scales):
+        # the data's mean crush force m v0² / 2C is what a folding structure must carry
+        mean = scales.get('mean_force_N') or scales['max_spring_force_N']
+        return self.clip(np.array([[0.5 * mean, 0.0], [1.0 * mean, 0.0], [2.0 * mean, 0.0],
+                                   [0.5 * mean, 0.3]]))
+
+    def law(self, ctx):
+        return CrushForcePlateauLaw(ctx)

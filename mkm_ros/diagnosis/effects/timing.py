@@ -1,0 +1,57 @@
+"""Time-zero offset: first contact a little after (or before) the data's t = 0."""
+from __future__ import annotations
+
+from dataclasses import replace
+
+import numpy as np
+
+from mkm_ros.model.extended import Effect, EffectParam
+from mkm_ros.model.simulate import SimResult
+
+
+class TimeOffset(Effect):
+    """A trigger or time-zero error (SAE J211 time zero: first contact): the whole response is
+    delayed by tau. Its residual signature is the time derivative of the pulse."""
+
+    name = 'time_offset'
+    meaning = "time-zero offset: first contact happens a little after (or before) the data's t = 0"
+    reference = 'SAE J211-1 (time zero); domain notes: residual shaped like the pulse derivative'
+    # bounds: +-20 ms, the whole rise of a frontal pulse; an offset beyond it would be the pulse
+    params = (EffectParam('offset_s', 's', -0.020, 0.020, False, 0.0,
+                          "time of first contact on the data's clock (> 0: after t = 0)"),)
+    signal = 'pulse_derivative'
+    kind = 'transform'
+
+    def probes(self, scales):
+        # offsets up to the time the measured pulse needs to reach 10 % of its peak, either way
+        onset = float(np.clip(scales.get('onset_s') or 0.005, 0.001, 0.020))
+        return self.clip(np.array([[-0.5 * onset], [0.5 * onset], [onset]]))
+
+    def transform(self, sim: SimResult, params: np.ndarray) -> SimResult:
+        """The response delayed by tau = params[:, 0] (s): free flight at v0 before contact, the
+        model's motion after it; positions keep the data's origin (the body at t = 0)."""
+        tau = np.asarray(params, float).reshape(-1)
+        t = sim.t_s
+        dt = t[1] - t[0]
+        v0 = sim.scenario.v0_mps
+        q = (t[None, :] - tau[:, None]) / dt  # fractional model sample of each data time
+        before = q < 0.0
+        q = np.clip(q, 0.0, t.size - 1.0)
+        i0 = np.minimum(np.floor(q).astype(int), t.size - 2)
+        w = (q - i0)[..., None]
+        rows = np.arange(tau.size)[:, None]
+
+        def shift(arr, pre):
+            out = arr[rows, i0] * (1.0 - w) + arr[rows, i0 + 1] * w
+            return np.where(before[..., None], pre, out)
+
+        t_rel = (t[None, :] - tau[:, None])[..., None]
+        if sim.scenario.kind == 'barrier':  # the data integrate v0 from their own t = 0
+            x = shift(sim.x, v0 * t_rel) + v0 * tau[:, None, None]
+            v = shift(sim.v, v0)
+        else:  # the force scenario starts at rest
+            x, v = shift(sim.x, 0.0), shift(sim.v, 0.0)
+        a = shift(sim.a, 0.0)
+        contact = np.where(before, False, sim.contact[rows, i0])
+        force = None if sim.element_force is None else shift(sim.element_force, 0.0)
+        return replace(sim, x=x, v=v, a=a, contact=contact, element_force=force)

@@ -1,0 +1,397 @@
+"""From a fit residual to a missing physical effect: ``run_diagnosis``, top to bottom.
+
+1. Before: the linear chain fitted as ``mkm fit`` does (``fitting.fit.fit``), then polished
+   (diagnosis.refit) from that fit and from a uniform chain of the data's equivalent stiffness
+   k = m (v0 / C)². The best linear chain found anywhere in the diagnosis is the *reference*:
+   the candidates' k and c start linear polishes too, and every gain is stated against it.
+2. Floor and residual: the floor the data allow (diagnosis.floor: redundant sensors, else the
+   pre-trigger record, else none) and the reference residual's structure (diagnosis.residual).
+   A record with fewer than MIN_CORRELATIONS residual correlation lengths after the pulse is
+   ``insufficient_data``; a reference at the floor with a white residual needs no effect.
+3. Candidates: every library effect is fitted in the chain from its starts (the reference with
+   the effect off and at its probes, the uniform chain at its first probe), all at once. An
+   extended model that nothing moves beyond the effect switched off *is* the reference: every
+   extended model nests the linear chain and never ends worse than it.
+4. Judge (diagnosis.judge): gain, BIC on N_eff, held-out signals; ambiguity; a second effect
+   must beat the single refitted with the same effort (``pairs``).
+5. Discovery (diagnosis.discovery): when no effect is accepted and the residual is above the
+   floor, a sparse force law fitted to the data's own force-crush curve, judged the same way.
+6. Verdict (diagnosis.judge.verdict), with the single-mass bilinear anchor beside it.
+"""
+from __future__ import annotations
+
+import time
+from typing import Callable
+
+import numpy as np
+
+from mkm_ros.diagnosis import residual as res
+from mkm_ros.diagnosis.discovery import DiscoveredLaw, discover
+from mkm_ros.diagnosis.effects import library
+from mkm_ros.diagnosis.floor import measure_floor
+from mkm_ros.diagnosis.judge import MIN_GAIN, compare, judge, verdict
+from mkm_ros.diagnosis.model import (DEFAULT_SUBSTEPS, ExtendedModel, body_curve, data_cfc,
+                                     simulate_models)
+from mkm_ros.diagnosis.refit import refit, swarm_starts
+from mkm_ros.diagnosis.result import Candidate, DiagnosisResult
+from mkm_ros.errors import InputError
+from mkm_ros.fitting.anchor import fit_anchor
+from mkm_ros.fitting.fit import evaluate, fit
+
+MIN_CORRELATIONS = 3  # residual correlation lengths the record must run on after the pulse
+PULSE_LEVEL = 0.10  # the pulse lasts while the smoothed |a| is above 10 % of its peak
+UNIFORM_ZETA = 0.1  # damping ratio of the uniform chain start (structural damping)
+PAIRS = 2  # the best accepted single is paired with this many runners-up
+
+
+def run_diagnosis(problem, *, effects=None, substeps: int = DEFAULT_SUBSTEPS, baseline=None,
+                  progress: Callable[[str, int, int], None] | None = None) -> DiagnosisResult:
+    """Diagnose which effect of ``effects`` (default: the whole library) the linear chain of
+    ``problem`` lacks. baseline: a FitResult of ``problem`` to reuse instead of fitting.
+    progress(stage, iteration, iterations) is called as the stages go."""
+    effects = tuple(library() if effects is None else effects)
+    if not effects:
+        raise InputError('effects: the library to diagnose with is empty')
+    clock, start = {}, time.perf_counter()
+    if baseline is None:
+        baseline = fit(problem, progress=None if progress is None else
+                       (lambda it, best: progress('baseline', it, problem.pso.iterations)))
+    clock['baseline_s'] = time.perf_counter() - start
+
+    t0 = time.perf_counter()
+    linear = ExtendedModel(problem, (), substeps)  # unfiltered: problem.score filters
+    x_fit = problem.vector(baseline.parameters)
+    reference = _linear_refit(linear, [x_fit, uniform_chain(problem)], progress)
+    clock['linear_refit_s'] = time.perf_counter() - t0
+
+    tg = problem.target
+    m = tg.mask
+    noise = res.estimate_noise(problem.acd, problem.scenario.dt_s, int(m.sum()))
+    floor = measure_floor(problem.acd, float(tg.t_s[m][-1]), noise)
+    times = res.phase_times(tg.t_s[m], tg.accel_mps2[m], problem.v0_mps,
+                            None if tg.deformation_m is None else tg.deformation_m[m])
+    before = _analysis(problem, reference, noise, times, floor)
+    t0 = time.perf_counter()
+    anchor = _anchor(problem)
+    clock['anchor_s'] = time.perf_counter() - t0
+    context = dict(problem=problem, baseline=baseline, floor=floor, substeps=substeps,
+                   cfc=data_cfc(problem), timings=clock, warnings=list(floor.warnings),
+                   anchor=anchor)
+    short = too_short(problem, before)
+    if short:
+        clock['total_s'] = time.perf_counter() - start
+        return DiagnosisResult(reference=reference, before=before, after=None, candidates=[],
+                               extended=None, status='insufficient_data', message=short,
+                               **context)
+    if floor.value_mps2 is not None and not before.structured:
+        clock['total_s'] = time.perf_counter() - start
+        status, message = verdict(before, None, None, [], reference, [], floor, anchor)
+        return DiagnosisResult(reference=reference, before=before, after=None, candidates=[],
+                               extended=None, status=status, message=message, **context)
+
+    t0 = time.perf_counter()
+    scales = probe_scales(problem, reference, before)
+    singles = _fit_singles(linear, reference, effects, scales, progress, anchor)
+    better = _linear_refit(linear, [reference.x] + [c.x[:linear.n_base] for c in singles],
+                           progress)
+    if better.error < reference.error:
+        reference = better
+        before = _analysis(problem, reference, noise, times, floor)
+    n_eff = noise.n_eff
+    for cand in singles:
+        _nest(cand, reference)
+        cand.gain, cand.delta_bic = compare(cand, reference, n_eff)
+        cand.qualified, cand.reasons = judge(cand, reference, n_eff)
+    clock['candidates_s'] = time.perf_counter() - t0
+
+    t0 = time.perf_counter()
+    chosen, ambiguous = _choose(singles)
+    pairs = []
+    if chosen is not None and _analysis(problem, chosen, noise, times, floor).structured:
+        chosen, pairs = _pairs(chosen, singles, reference, n_eff, progress)
+    candidates = singles + pairs
+    clock['pairs_s'] = time.perf_counter() - t0
+
+    t0 = time.perf_counter()
+    discovered = None
+    if chosen is None and not ambiguous:
+        law, discovered = _discovery(linear, reference, n_eff, progress)
+        if law is not None:
+            candidates.append(law)
+            chosen = law if law.qualified else None
+    clock['discovery_s'] = time.perf_counter() - t0
+
+    after = None
+    if chosen is not None:
+        chosen.accepted = True
+        names = {e.name for e in chosen.effects}
+        for c in singles:
+            c.accepted = c.effects[0].name in names
+        after = _analysis(problem, chosen, noise, times, floor)
+    status, message = verdict(before, after, chosen, singles, reference, ambiguous, floor,
+                              anchor)
+    clock['total_s'] = time.perf_counter() - start
+    return DiagnosisResult(reference=reference, before=before, after=after,
+                           candidates=candidates, extended=chosen, status=status,
+                           message=message, ambiguous=[c.name for c in ambiguous],
+                           discovered=discovered, **context)
+
+
+def _discovery(linear, reference: Candidate, n_eff: float, progress):
+    """The discovered law (diagnosis.discovery) fitted in the chain and judged like a library
+    effect; (candidate or None, its JSON or None)."""
+    found = discover(linear.problem)
+    if found is None:
+        return None, None
+    if found['linear']:  # a spring and a damper: nothing the chain lacks
+        return None, {'formula_text': found['formula_text'],
+                      'formula_symbols': found['formula_symbols'], 'terms': found['terms_json'],
+                      'source': found['source'], 'force_rmse_N': found['rmse_N'],
+                      'error': None, 'accepted': False,
+                      'note': 'the sparse law is linear in crush and crush rate: the chain '
+                              'already has that'}
+    effect = DiscoveredLaw(found)
+    mdl = linear.with_effects((effect,))
+    stiff = np.clip(uniform_chain(linear.problem) * np.r_[np.full(linear.n_base // 2, 10.0),
+                                                          np.ones(linear.n_base // 2)],
+                    linear.problem.lower, linear.problem.upper)
+    starts = [np.array([mdl.vector(reference.x), mdl.vector(reference.x, {'discovered': [0.5]}),
+                        mdl.vector(stiff, {'discovered': [1.0]})])]
+    starts = swarm_starts([mdl], starts, linear.problem.pso.seed, progress, 'discovery (swarm)')
+    (x, _), = refit([mdl], starts, progress=progress, label='discovery')
+    cand = _make([mdl], [x])[0]
+    _nest(cand, reference)
+    if found['source'] == 'barrier_force':  # the law was read off it: not held out
+        cand.held_out.pop('barrier_force_N', None)
+    cand.gain, cand.delta_bic = compare(cand, reference, n_eff)
+    cand.qualified, cand.reasons = judge(cand, reference, n_eff)
+    out = {'formula_text': found['formula_text'], 'formula_symbols': found['formula_symbols'],
+           'terms': found['terms_json'], 'source': found['source'],
+           'force_rmse_N': found['rmse_N'], 'error': cand.error,
+           'gain': float(cand.x[-1]), 'accepted': cand.qualified}
+    return cand, out
+
+
+def _anchor(problem) -> dict | None:
+    """The single-mass bilinear elasto-plastic model (fitting.anchor) as JSON, or None where
+    the scenario has no barrier (the anchor is a barrier model)."""
+    if problem.scenario.kind != 'barrier':
+        return None
+    return fit_anchor(problem).to_json()
+
+
+def uniform_chain(problem) -> np.ndarray:
+    """k and c of a chain whose elements are alike and whose series stiffness is the data's
+    single-mass equivalent k = m (v0 / C)² (C the dynamic crush), damped at UNIFORM_ZETA:
+    a start from physics, independent of any fit. Clipped into the bounds."""
+    tg = problem.target
+    mass = problem.chain.total_mass_kg
+    v0 = problem.v0_mps
+    crush = float(np.max(tg.deformation_m[tg.mask])) if tg.deformation_m is not None else None
+    if not crush or crush <= 0:
+        vel = v0 + np.cumsum(tg.accel_mps2[tg.mask]) * problem.scenario.dt_s
+        crush = float(np.max(np.cumsum(vel) * problem.scenario.dt_s))
+    k_eq = mass * (v0 / max(crush, 1e-3)) ** 2
+    c_eq = 2.0 * UNIFORM_ZETA * np.sqrt(k_eq * mass)
+    e = problem.chain.n_elements
+    x = np.concatenate([np.full(e, e * k_eq), np.full(e, e * c_eq)])
+    return np.clip(x, problem.lower, problem.upper)
+
+
+# held-out checks: the crush and the barrier force when the objective does not fit them (the
+# engine accelerometer is reported, not used: which chain mass is "the engine" is a naming of
+# the paper's lumps, and its pulse is dominated by impacts the chain does not resolve)
+HELD_OUT = {'deformation': 'crush_m', 'barrier_force': 'barrier_force_N'}
+
+
+def _make(models, xs) -> list[Candidate]:
+    """Candidates of models[i] at xs[i] (one batch simulation), with every figure: the
+    signals the objective does not weight are held out."""
+    sims = simulate_models(models, [np.atleast_2d(x) for x in xs])
+    out = []
+    for mdl, x, sim in zip(models, xs, sims):
+        try:
+            metrics = evaluate(mdl.problem, sim)
+        except InputError as exc:  # a record too short for some pulse metric: error only
+            err = float(mdl.problem.score(sim)[0])
+            metrics = {'error': err, 'note': str(exc), 'signals': {}}
+        signals = {n: {'rmse': v['rmse'], 'iso18571': (v.get('iso18571') or {}).get('overall')}
+                   for n, v in metrics.get('signals', {}).items()}
+        held = {HELD_OUT[n]: v['rmse'] for n, v in metrics.get('signals', {}).items()
+                if n in HELD_OUT and not v.get('weight')}
+        scale = {HELD_OUT[n]: v['data_rms'] for n, v in metrics.get('signals', {}).items()
+                 if n in HELD_OUT and not v.get('weight')}
+        out.append(Candidate(mdl, np.asarray(x, float), metrics, sim, signals, held,
+                             held_scale=scale))
+    return out
+
+
+def _linear_refit(linear, starts, progress) -> Candidate:
+    """The best linear chain from the starts (each polished)."""
+    (x, _), = refit([linear], [np.array(starts)], progress=progress, label='linear refit')
+    return _make([linear], [x])[0]
+
+
+def _analysis(problem, cand: Candidate, noise, times, floor) -> res.ResidualAnalysis:
+    tg = problem.target
+    m = tg.mask
+    r = tg.accel_mps2[m] - body_curve(problem, cand.response)[0][m]
+    return res.analyse(tg.t_s[m], r, res.model_signals(cand.response, 0, m), noise, times,
+                       floor.value_mps2, floor.upper_mps2)
+
+
+def too_short(problem, before) -> str | None:
+    """Why the record is too short to judge, or None: it must run on for MIN_CORRELATIONS
+    residual correlation lengths after the pulse (smoothed |a| over 5 ms above PULSE_LEVEL of
+    its peak), so the unloading and the rebound are seen and the residual tests have samples."""
+    tg = problem.target
+    t, a = tg.t_s[tg.mask], tg.accel_mps2[tg.mask]
+    dt = t[1] - t[0]
+    w = max(1, int(round(0.005 / dt)))
+    smooth = np.convolve(np.abs(a), np.ones(w) / w, mode='same')
+    pulse_end = float(t[np.flatnonzero(smooth >= PULSE_LEVEL * smooth.max())[-1]])
+    after = float(t[-1]) - pulse_end
+    need = MIN_CORRELATIONS * before.correlation_s
+    if after >= need:
+        return None
+    return (f'{problem.acd.source}: too short to judge: the record ends {1e3 * after:.0f} ms '
+            f'after the pulse (which ends at {1e3 * pulse_end:.0f} ms); it needs '
+            f'{MIN_CORRELATIONS} residual correlation lengths ({1e3 * need:.0f} ms)')
+
+
+def probe_scales(problem, reference: Candidate, before) -> dict:
+    """Scales of the data and the reference from which the effects take their probes."""
+    comp = reference.response.compression_m()[0]
+    k = reference.x[:problem.chain.n_elements]
+    tg = problem.target
+    a = tg.accel_mps2[tg.mask]
+    t = tg.t_s[tg.mask]
+    peak = float(np.max(np.abs(a)))
+    pulse = reference.metrics.get('pulse') or {}
+    rest = pulse.get('restitution', {}) if isinstance(pulse, dict) else {}
+    crush = pulse.get('dynamic_crush_m', {}) if isinstance(pulse, dict) else {}
+    crush_m = crush.get('data') if isinstance(crush, dict) else None
+    mass = problem.chain.total_mass_kg
+    return {'max_compression_m': float(comp.max()),
+            'max_spring_force_N': float(np.abs(comp * k[None, :]).max()),
+            'restitution': rest.get('data') if isinstance(rest, dict) else None,
+            'onset_s': float(t[np.flatnonzero(np.abs(a) >= 0.1 * peak)[0]]),
+            'crush_m': crush_m,
+            'mean_force_N': mass * problem.v0_mps ** 2 / (2.0 * crush_m) if crush_m else None,
+            'dominant_hz': before.dominant_hz, 'peak_accel_mps2': peak,
+            'body_mass_kg': float(problem.chain.m[0])}
+
+
+def anchor_chain(problem, anchor: dict | None) -> np.ndarray | None:
+    """k and c of a uniform chain whose series stiffness and damping are the anchor's (the
+    single-mass bilinear fit), clipped into the bounds; None without an anchor."""
+    if not anchor:
+        return None
+    e = problem.chain.n_elements
+    k, c = anchor['parameters']['k_N_per_m'], anchor['parameters']['c_Ns_per_m']
+    x = np.concatenate([np.full(e, e * k), np.full(e, e * c)])
+    return np.clip(x, problem.lower, problem.upper)
+
+
+def _fit_singles(linear, reference: Candidate, effects, scales, progress,
+                 anchor: dict | None = None) -> list[Candidate]:
+    """Every effect in the chain from its starts: the reference (effect off and at its probes),
+    the uniform chain and the anchor's chain (at the first probe; an unloading ratio at the
+    anchor's), each model's short swarm, then all models refitted in one batch LM."""
+    uniform = uniform_chain(linear.problem)
+    from_anchor = anchor_chain(linear.problem, anchor)
+    models, starts = [], []
+    for e in effects:
+        mdl = linear.with_effects((e,))
+        probes = e.probes(scales)
+        rows = [mdl.vector(reference.x)] + [mdl.vector(reference.x, {e.name: p})
+                                            for p in probes]
+        rows.append(mdl.vector(uniform, {e.name: probes[0]}))
+        if from_anchor is not None:
+            first = np.array(probes[0], float)
+            if 'unload_ratio' in e.param_names:
+                first[e.param_names.index('unload_ratio')] = \
+                    anchor['parameters']['unloading_ratio']
+            rows.append(mdl.vector(from_anchor, {e.name: first}))
+        models.append(mdl)
+        starts.append(np.array(rows))
+    starts = swarm_starts(models, starts, linear.problem.pso.seed, progress, 'candidates (swarm)')
+    fits = refit(models, starts, progress=progress, label='candidates')
+    return _make(models, [x for x, _ in fits])
+
+
+def _nest(cand: Candidate, reference: Candidate) -> None:
+    """An extended model nests the linear chain: if its fit ended above the reference, the
+    effect switched off (= the reference) is what it is."""
+    if cand.error > reference.error:
+        cand.switched_off = True
+        x = cand.model.vector(reference.x)
+        better = _make([cand.model], [x])[0]
+        if better.error <= reference.error * (1.0 + 1e-9):
+            cand.x, cand.metrics, cand.response = better.x, better.metrics, better.response
+            cand.signals, cand.held_out = better.signals, better.held_out
+            cand.held_scale = better.held_scale
+        else:  # the effect's null is not exactly linear (e.g. no tension): the reference itself
+            cand.metrics, cand.signals = reference.metrics, reference.signals
+            cand.held_out, cand.response = reference.held_out, reference.response
+            cand.held_scale = reference.held_scale
+
+
+def _choose(singles) -> tuple[Candidate | None, list[Candidate]]:
+    """The best qualified single, unless another explains the residual as well (ambiguous)."""
+    qualified = sorted((c for c in singles if c.qualified), key=lambda c: c.error)
+    if not qualified:
+        return None, []
+    chosen = qualified[0]
+    rivals = [c for c in qualified[1:] if c.error * (1.0 - MIN_GAIN) <= chosen.error]
+    if not rivals:
+        return chosen, []
+    group = [chosen] + rivals
+    for c in group:
+        c.reasons.append('explains the residual about as well as ' + ', '.join(
+            o.name for o in group if o is not c) + f' (errors within {100 * MIN_GAIN:.0f} %): '
+            'the data cannot tell them apart')
+    return None, group
+
+
+def _pairs(chosen: Candidate, singles, reference, n_eff: float, progress):
+    """``chosen`` with each of the PAIRS best other singles that gain anything on their own
+    (an effect may matter only beside another), next to ``chosen`` alone refitted with the same
+    effort; a pair is kept only if it beats both that single and the other effect's single by
+    the same rules."""
+    others = sorted((c for c in singles if c is not chosen and not c.switched_off
+                     and c.gain > 0.01), key=lambda c: c.error)[:PAIRS]
+    if not others:
+        return chosen, []
+    first = chosen.effects[0].name
+    eff_a = chosen.effect_params()[first]
+    models = [chosen.model]
+    starts = [np.array([chosen.x])]
+    for other in others:
+        second = other.effects[0].name
+        mdl = chosen.model.with_effects(chosen.effects + other.effects)
+        models.append(mdl)
+        starts.append(np.array([
+            mdl.vector(chosen.x, {first: list(eff_a.values())}),
+            mdl.vector(chosen.x, {first: list(eff_a.values()),
+                                  second: list(other.effect_params()[second].values())})]))
+    starts = swarm_starts(models, starts, reference.model.problem.pso.seed, progress,
+                          'pairs (swarm)')
+    fitted = _make(models, [x for x, _ in refit(models, starts, progress=progress,
+                                                label='pairs')])
+    again, pairs = fitted[0], fitted[1:]
+    if again.error < chosen.error:  # the same single, fitted further: it replaces the first
+        again.gain, again.delta_bic = compare(again, reference, n_eff)
+        again.qualified, again.reasons = judge(again, reference, n_eff)
+        again.reasons.append('refitted with the effort of the pairs')
+        singles[singles.index(chosen)] = again
+        chosen = again
+    best = chosen
+    for pair, other in zip(pairs, others):
+        ok_a, why_a = judge(pair, chosen, n_eff)
+        ok_b, why_b = judge(pair, other, n_eff)
+        pair.gain, pair.delta_bic = compare(pair, reference, n_eff)
+        pair.qualified, pair.reasons = ok_a and ok_b, why_a + why_b
+        if pair.qualified and pair.error < best.error:
+            best = pair
+    return best, pairs

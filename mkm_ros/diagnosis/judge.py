@@ -1,0 +1,105 @@
+"""The rules: when a candidate explains the residual, and the verdict in words.
+
+A candidate is accepted against the linear reference (or, for a second effect, against the
+single refitted with the same effort) only if all hold:
+- its acceleration RMSE is at least MIN_GAIN below (10 %: a gain a re-fit alone does not give);
+- the BIC on the effective sample size, N_eff ln(RSS/N) + p ln N_eff, falls by at least
+  -MAX_DELTA_BIC = 10 ("very strong" evidence on Kass and Raftery's scale);
+- no held-out signal (the barrier force when the data have it and the objective does not fit
+  it; the crush, body travel against the measured deformation) gets worse by more than
+  HELD_OUT_TOLERANCE of that signal's data RMS: the same normalisation as the multi-signal
+  objective (fitting.objective), so the tolerance does not shrink or grow with how badly the
+  linear chain happens to fit it (equally good local optima of a chain of dampers differ by
+  5-15 % of the reference's barrier-force error).
+Two accepted candidates within MIN_GAIN of each other are ambiguous and neither is accepted.
+A reference already at the floor with a white residual needs no effect: nothing is accepted.
+"""
+from __future__ import annotations
+
+import numpy as np
+
+MIN_GAIN = 0.10
+MAX_DELTA_BIC = -10.0
+HELD_OUT_TOLERANCE = 0.10  # a held-out RMSE may grow by 10 % of the signal's data RMS
+
+
+def compare(cand, ref, n_eff: float) -> tuple[float, float]:
+    """(gain 1 - error/ref error, BIC change on N_eff for the extra parameters) vs ref."""
+    extra = cand.n_extra - ref.n_extra
+    ratio = max(cand.error / ref.error, 1e-12) if ref.error > 0 else 1.0
+    return 1.0 - ratio, float(2.0 * n_eff * np.log(ratio) + extra * np.log(n_eff))
+
+
+def judge(cand, ref, n_eff: float) -> tuple[bool, list[str]]:
+    """Does ``cand`` clearly improve on ``ref``? (gain, BIC on N_eff, held-out signals)."""
+    gain, dbic = compare(cand, ref, n_eff)
+    extra = cand.n_extra - ref.n_extra
+    reasons, ok = [], True
+    if gain < MIN_GAIN:
+        ok = False
+        reasons.append(f'error {cand.error:.2f} vs {ref.error:.2f} m/s² of {ref.name}: '
+                       f'{-100 * gain:+.1f} %, needs {-100 * MIN_GAIN:.0f} % or better')
+    if dbic > MAX_DELTA_BIC:
+        ok = False
+        reasons.append(f'BIC {dbic:+.1f} against {ref.name} on N_eff = {n_eff:.0f} for {extra} '
+                       f'extra parameter(s), needs {MAX_DELTA_BIC:+.0f} or less')
+    for name, value in cand.held_out.items():
+        was = ref.held_out.get(name)
+        if was is None:
+            continue
+        limit = was + HELD_OUT_TOLERANCE * cand.held_scale.get(name, was)
+        if value > limit:
+            ok = False
+            reasons.append(f'held-out {name} RMSE {value:.4g}, worse than {was:.4g} of '
+                           f'{ref.name}')
+    if ok:
+        held = ', '.join(f'held-out {n} {v:.4g} (was {ref.held_out.get(n, float("nan")):.4g})'
+                         for n, v in cand.held_out.items())
+        reasons.append(f'{-100 * gain:+.1f} % error and BIC {dbic:+.1f} against {ref.name}'
+                       + (f'; {held}' if held else ''))
+    return ok, reasons
+
+
+def anchor_note(reference, anchor: dict | None) -> str:
+    """A sentence when the 12-parameter chain loses to the single-mass bilinear model."""
+    if not anchor or anchor.get('error') is None or reference.error <= anchor['error']:
+        return ''
+    return (f' The linear chain ({reference.error:.2f} m/s², {reference.model.n_base} '
+            f'parameters) loses to the single-mass bilinear model ({anchor["error"]:.2f} m/s², '
+            f'{len(anchor.get("parameters", {}))} parameters): it is no "before" to be proud of.')
+
+
+def verdict(before, after, extended, singles, reference, ambiguous, floor,
+            anchor=None) -> tuple[str, str]:
+    """(status, message) from the residual analyses and the accepted model."""
+    note = anchor_note(reference, anchor)
+    best = min(singles, key=lambda c: c.error) if singles else None
+    if ambiguous:
+        return 'ambiguous', (
+            'The residual is explained, but not uniquely: ' + ', '.join(
+                f'{c.name} ({c.error:.2f} m/s², {-100 * c.gain:+.1f} %)' for c in ambiguous) +
+            f' against {reference.error:.2f} m/s² of the linear chain fit the data about '
+            f'equally well (within {100 * MIN_GAIN:.0f} %), so none is accepted.' + note)
+    if extended is None:
+        if floor.value_mps2 is not None and not before.structured:
+            return 'none_needed', (
+                f'No effect needed: the linear chain leaves a white residual at the floor '
+                f'{floor.describe()} ({before.summary()}).' + note)
+        why = ('no floor could be measured, so noise cannot be told from missing physics'
+               if floor.value_mps2 is None else f'the floor is {floor.describe()}')
+        gain = (f'; the best candidate, {best.name}, would change the error by '
+                f'{-100 * best.gain:+.1f} % and is not accepted: {best.reasons[0]}'
+                if best is not None and best.reasons else '')
+        return 'unexplained', (f'The residual is not explained ({before.summary()}; {why})'
+                               f'{gain}.' + note)
+    names = ' + '.join(e.name for e in extended.effects)
+    change = (f'error {reference.error:.2f} -> {extended.error:.2f} m/s² '
+              f'({-100 * (1 - extended.error / reference.error):+.1f} %)')
+    status = 'discovered' if any(e.name == 'discovered' for e in extended.effects) else None
+    if after is not None and not after.structured:
+        return status or 'explained', (
+            f'{names} explains the residual: {change}; what remains is white and at the floor '
+            f'{floor.describe()} ({after.summary()}).' + note)
+    return status or 'partially_explained', (
+        f'{names} explains part of the residual: {change}; what remains is above the floor '
+        f'{floor.describe()} or structured ({after.summary()}).' + note)
