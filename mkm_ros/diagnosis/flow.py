@@ -198,10 +198,11 @@ def uniform_chain(problem) -> np.ndarray:
     return np.clip(x, problem.lower, problem.upper)
 
 
-# held-out checks: the crush and the barrier force when the objective does not fit them (the
-# engine accelerometer is reported, not used: which chain mass is "the engine" is a naming of
-# the paper's lumps, and its pulse is dominated by impacts the chain does not resolve)
-HELD_OUT = {'deformation': 'crush_m', 'barrier_force': 'barrier_force_N'}
+# held-out check: the barrier force when the objective does not fit it, an independent sensor.
+# The crush (the same accelerometer integrated twice) is reported, not judged: its RMSE swings
+# by a factor of 3 between equally good optima of one candidate. The engine accelerometer is
+# reported, not judged: which chain mass is "the engine" is a naming of the paper's lumps.
+HELD_OUT = {'barrier_force': 'barrier_force_N'}
 
 
 def _make(models, xs) -> list[Candidate]:

@@ -5,12 +5,10 @@ single refitted with the same effort) only if all hold:
 - its acceleration RMSE is at least MIN_GAIN below (10 %: a gain a re-fit alone does not give);
 - the BIC on the effective sample size, N_eff ln(RSS/N) + p ln N_eff, falls by at least
   -MAX_DELTA_BIC = 10 ("very strong" evidence on Kass and Raftery's scale);
-- no held-out signal (the barrier force when the data have it and the objective does not fit
-  it; the crush, body travel against the measured deformation) gets worse by more than
-  HELD_OUT_TOLERANCE of that signal's data RMS: the same normalisation as the multi-signal
-  objective (fitting.objective), so the tolerance does not shrink or grow with how badly the
-  linear chain happens to fit it (equally good local optima of a chain of dampers differ by
-  5-15 % of the reference's barrier-force error).
+- the held-out signal (the barrier force when the data have it and the objective does not fit
+  it) gets no worse than HELD_OUT_TOLERANCE of its data RMS: the same normalisation as the
+  multi-signal objective (fitting.objective), so the tolerance does not shrink or grow with how
+  badly the linear chain happens to fit it.
 Two accepted candidates within MIN_GAIN of each other are ambiguous and neither is accepted.
 A reference already at the floor with a white residual needs no effect: nothing is accepted.
 """
