@@ -22,7 +22,7 @@ import rosutil
 from mkm_ros import diagnosis as fx
 from mkm_ros.config import default_config_path, load_settings
 from mkm_ros.data.load import load_acd
-from mkm_ros.diagnosis import DEFAULT_SUBSTEPS, data_cfc, run_diagnosis
+from mkm_ros.diagnosis import DEFAULT_SUBSTEPS, run_diagnosis
 from mkm_ros.fitting.fit import evaluate, fit
 from mkm_ros.fitting.problem import build_problem
 
@@ -405,7 +405,7 @@ def test_bench_diagnose_end_to_end(tmp_path, monkeypatch):
     with warnings.catch_warnings():
         warnings.simplefilter('ignore')
         here = run_diagnosis(problem, baseline=reference)
-    cfc = data_cfc(problem)
+    cfc = None  # the objective filters the model like the data: runs stream unfiltered
     linear = fx.ExtendedModel(problem, (), DEFAULT_SUBSTEPS, cfc)
     before = evaluate(problem, linear.simulate(here.baseline_x))['error']
     after = here.to_json()['extended']['error']
@@ -430,8 +430,7 @@ def test_bench_diagnose_end_to_end(tmp_path, monkeypatch):
     assert start['extended']['effects'] == here.identified_effects
     for name, values in here.effect_params().items():
         for p, v in values.items():
-            assert start['extended']['parameters'][f'{name}.{p}'] == pytest.approx(
-                v['value'], rel=REL)
+            assert start['extended']['parameters'][f'{name}.{p}'] == pytest.approx(v, rel=REL)
     assert results[-1]['diagnosis']['status'] == diag['status']
     runs = {r.kind: r for r in read_runs(mcap, 'simulator')}
     assert sorted(runs) == ['baseline', 'extended', 'final']

@@ -64,13 +64,7 @@ def run_diagnosis(problem, *, effects=None, substeps: int = DEFAULT_SUBSTEPS, ba
     reference = _linear_refit(linear, [x_fit, uniform_chain(problem)], progress)
     clock['linear_refit_s'] = time.perf_counter() - t0
 
-    tg = problem.target
-    m = tg.mask
-    noise = res.estimate_noise(problem.acd, problem.scenario.dt_s, int(m.sum()))
-    floor = measure_floor(problem.acd, float(tg.t_s[m][-1]), noise)
-    times = res.phase_times(tg.t_s[m], tg.accel_mps2[m], problem.v0_mps,
-                            None if tg.deformation_m is None else tg.deformation_m[m])
-    before = _analysis(problem, reference, noise, times, floor)
+    noise, floor, times, before = _measure(problem, reference)
     t0 = time.perf_counter()
     anchor = _anchor(problem)
     clock['anchor_s'] = time.perf_counter() - t0
@@ -121,13 +115,7 @@ def run_diagnosis(problem, *, effects=None, substeps: int = DEFAULT_SUBSTEPS, ba
             chosen = law if law.qualified else None
     clock['discovery_s'] = time.perf_counter() - t0
 
-    after = None
-    if chosen is not None:
-        chosen.accepted = True
-        names = {e.name for e in chosen.effects}
-        for c in singles:
-            c.accepted = c.effects[0].name in names
-        after = _analysis(problem, chosen, noise, times, floor)
+    after = _accept(chosen, singles, problem, noise, times, floor)
     status, message = verdict(before, after, chosen, singles, reference, ambiguous, floor,
                               anchor)
     clock['total_s'] = time.perf_counter() - start
@@ -135,6 +123,28 @@ def run_diagnosis(problem, *, effects=None, substeps: int = DEFAULT_SUBSTEPS, ba
                            candidates=candidates, extended=chosen, status=status,
                            message=message, ambiguous=[c.name for c in ambiguous],
                            discovered=discovered, **context)
+
+
+def _measure(problem, reference: Candidate):
+    """(noise, floor, phase times, residual analysis of the reference)."""
+    tg = problem.target
+    m = tg.mask
+    noise = res.estimate_noise(problem.acd, problem.scenario.dt_s, int(m.sum()))
+    floor = measure_floor(problem.acd, float(tg.t_s[m][-1]), noise)
+    times = res.phase_times(tg.t_s[m], tg.accel_mps2[m], problem.v0_mps,
+                            None if tg.deformation_m is None else tg.deformation_m[m])
+    return noise, floor, times, _analysis(problem, reference, noise, times, floor)
+
+
+def _accept(chosen, singles, problem, noise, times, floor):
+    """Mark the accepted model and the singles of its effects; the residual after it."""
+    if chosen is None:
+        return None
+    chosen.accepted = True
+    names = {e.name for e in chosen.effects}
+    for c in singles:
+        c.accepted = c.effects[0].name in names
+    return _analysis(problem, chosen, noise, times, floor)
 
 
 def _discovery(linear, reference: Candidate, n_eff: float, progress):

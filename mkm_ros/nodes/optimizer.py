@@ -23,9 +23,9 @@ verdict is logged, and the first simulator streams two more runs at final_real_t
 kind 'baseline' (the fitted k and c, linear chain) and kind 'extended' (the diagnosis'
 extended model: its k, c and identified effects through the simulator's effects /
 effect_params; with none identified, the linear reference it judged the effects against).
-Both use the diagnosis' model filter (simulator filter_cfc := data_cfc(problem), the CFC class
-of the data channel), so they are the responses the diagnosis scored, and `mkm compare` on
-the recording shows before and after on the same footing. The simulator is then left with the
+Both stream unfiltered (simulator filter_cfc 0): the objective filters the model like the data
+channel, so they are the responses the diagnosis scored, and `mkm compare` on the recording
+shows before and after on the same footing. The simulator is then left with the
 fitted k and c and no effects. RESULT carries the diagnosis JSON (`mkm diagnose --json`) under
 'diagnosis', with a 'ros' section naming the runs and their errors; diagnosis_json gets the same
 JSON, diagnosis_report (a folder, created if missing) the Markdown report and its plots.
@@ -57,7 +57,7 @@ from std_srvs.srv import Trigger
 from mkm_ros import diagnosis as fx
 from mkm_ros.config import SCHEMA, load_settings
 from mkm_ros.data.load import input_files, load_acd
-from mkm_ros.diagnosis import DEFAULT_SUBSTEPS, DiagnosisResult, data_cfc, run_diagnosis
+from mkm_ros.diagnosis import DEFAULT_SUBSTEPS, DiagnosisResult, run_diagnosis
 from mkm_ros.errors import InputError
 from mkm_ros.fitting.fit import FitResult, evaluate
 from mkm_ros.fitting.problem import build_problem, score
@@ -532,7 +532,7 @@ class Optimizer(Node):
         if self.diagnosis_report:
             for f in write_report(diag, self.diagnosis_report):
                 self.get_logger().info(f'wrote {f}')
-        cfc = data_cfc(p) or 0
+        cfc = 0  # the objective filters the model like the data: stream unfiltered runs
         r = self._first_live('diagnosis runs')
         n_base = 2 * p.chain.n_elements
         ext_x = diag.extended_x
