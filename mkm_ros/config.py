@@ -10,6 +10,7 @@ The fitted parameters are ``k1..kE`` (N/m) and ``c1..cE`` (N·s/m), one scalar e
 from __future__ import annotations
 
 import math
+import re
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
@@ -17,6 +18,7 @@ from typing import Any
 import numpy as np
 
 from mkm_ros.errors import InputError
+from mkm_ros.files import CONFIG_LIMIT, read_text
 from mkm_ros.model.chain import PAPER_C_INIT, PAPER_K_INIT, Chain, preset
 
 PACKAGE_CONFIG_DIR = Path(__file__).resolve().parent.parent / 'config'
@@ -45,18 +47,25 @@ SCHEMA: dict[str, Param] = {
     'model.scale_to_test_mass': Param(True, 'scale the masses to the ACD test_mass_kg, keeping '
                                       'their proportions', read_only=True),
     'scenario.kind': Param('barrier', "'barrier': vehicle at v0 into a rigid barrier; 'force': "
-                           'force step on the front mass (the paper)', choices=('barrier', 'force')),
-    'scenario.v0_mps': Param(0.0, 'impact speed; 0 = from the ACD impact_speed_mps', 'm/s', 0.0, 100.0),
+                           'force step on the front mass (the paper)',
+                           choices=('barrier', 'force')),
+    'scenario.v0_mps': Param(0.0, 'impact speed; 0 = from the ACD impact_speed_mps', 'm/s',
+                             0.0, 100.0),
     'scenario.force_N': Param(50.0e3, 'force-scenario step magnitude (pushes the front rearwards)',
                               'N', 0.0, 1.0e8),
     'scenario.duration_s': Param(0.0, 'simulated time; 0 = to the end of the ACD window', 's',
                                  0.0, 10.0),
+    'scenario.max_duration_s': Param(2.0, 'longest simulated window allowed (a crash pulse '
+                                     'lasts < 0.3 s; a longer record is usually time in ms): '
+                                     'raise it to fit a longer record on purpose', 's',
+                                     0.01, 10.0),
     'scenario.dt_s': Param(1.0e-3, 'output step (1 kHz)', 's', 1.0e-5, 0.01),
     'scenario.substeps': Param(1, 'internal steps per output step', '', 1, 1000),
     'objective.window_end_s': Param(0.0, 'end of the ACD window scored; 0 = end of data/duration',
                                     's', 0.0, 10.0),
-    'objective.deformation_weight': Param(0.0, 'weight of the deformation (crush) in the objective, '
-                                          'normalised like every signal', '', 0.0, 100.0),
+    'objective.deformation_weight': Param(0.0, 'weight of the deformation (crush) in the '
+                                          'objective, normalised like every signal', '',
+                                          0.0, 100.0),
     'objective.weights.body_accel': Param(1.0, 'weight of the body acceleration (m1); the error '
                                           'is expressed in it', '', 1.0e-6, 100.0),
     'objective.weights.barrier_force': Param(0.0, 'weight of the barrier force (barrier scenario: '
@@ -84,7 +93,8 @@ SCHEMA: dict[str, Param] = {
                              '', 0.0, 2.0),
     'pso.c1': Param(2.0, 'cognitive coefficient', '', 0.0, 10.0),
     'pso.c2': Param(2.0, 'social coefficient', '', 0.0, 10.0),
-    'pso.velocity_limit': Param(0.5, 'largest step per iteration, as a fraction of the search range',
+    'pso.velocity_limit': Param(0.5, 'largest step per iteration, as a fraction of the search '
+                                'range',
                                 '', 0.0, 1.0),
     'pso.constriction': Param(False, 'Clerc-Kennedy constriction (w 0.7298, c1 = c2 1.49618)'),
     'pso.seed': Param(1, 'random seed: same seed, same result', '', 0, 2 ** 31 - 1),
@@ -99,6 +109,23 @@ def c_name(i: int) -> str:
     return f'c{i + 1}'
 
 
+MAX_ALIASES = 100  # YAML aliases (*name) in one file: enough to share a block, no bomb
+MAX_NODES = 100_000  # values in one file once aliases are expanded
+NUMBER = re.compile(r'[-+]?(\d+\.?\d*|\.\d+)([eE][-+]?\d+)?')
+
+
+def as_number(value: Any) -> Any:
+    """value, or the float it spells when it is a decimal or scientific-notation string.
+
+    YAML 1.1 (PyYAML, and ROS 2's own parser) reads ``1e5`` (no dot) as a string: wherever
+    a number is expected such a string is taken as the number it spells. 'nan', 'inf' and
+    anything else stay strings (and are refused by the type checks).
+    """
+    if isinstance(value, str) and NUMBER.fullmatch(value.strip()):
+        return float(value)
+    return value
+
+
 def flatten(tree: dict, prefix: str = '') -> dict[str, Any]:
     """Nested dict → dotted names, as ROS 2 flattens parameter YAML."""
     out: dict[str, Any] = {}
@@ -111,16 +138,70 @@ def flatten(tree: dict, prefix: str = '') -> dict[str, Any]:
     return out
 
 
-def read_params_file(path: str | Path, node_name: str | None = None) -> dict[str, Any]:
-    """Flat parameters from a ROS 2 parameter YAML: ``/**`` first, then ``node_name``'s own."""
+def _safe_yaml(text: str, name: str) -> Any:
+    """yaml.safe_load with at most MAX_ALIASES aliases and MAX_NODES expanded values."""
     import yaml
-    p = Path(path)
-    if not p.is_file():
-        raise InputError(f'{p}: config file not found')
+
+    class Loader(yaml.SafeLoader):
+        aliases = 0
+
+        def compose_node(self, parent, index):
+            if self.check_event(yaml.AliasEvent):
+                Loader.aliases += 1
+                if Loader.aliases > MAX_ALIASES:
+                    raise InputError(f'{name}: more than {MAX_ALIASES} YAML aliases (*name)')
+            return super().compose_node(parent, index)
+
     try:
-        doc = yaml.safe_load(p.read_text())
+        doc = yaml.load(text, Loader=Loader)  # a SafeLoader: plain data types only
     except yaml.YAMLError as exc:
-        raise InputError(f'{p}: not valid YAML ({str(exc).splitlines()[0]})') from None
+        raise InputError(f'{name}: not valid YAML ({str(exc).splitlines()[0]})') from None
+    except RecursionError:
+        raise InputError(f'{name}: YAML nested too deeply') from None
+    stack, seen = [doc], 0
+    while stack:  # the expanded size: shared (aliased) nodes count every time they appear
+        node = stack.pop()
+        seen += 1
+        if seen > MAX_NODES:
+            raise InputError(f'{name}: more than {MAX_NODES} values once its YAML aliases are '
+                             'expanded')
+        if isinstance(node, dict):
+            stack.extend(node.values())
+        elif isinstance(node, list):
+            stack.extend(node)
+    return doc
+
+
+def _parameters_of(name: str, key: str, section: Any) -> dict[str, Any]:
+    """The flat ros__parameters of one node section, type-checked."""
+    if not isinstance(section, dict) or 'ros__parameters' not in section:
+        raise InputError(f"{name}: section '{key}' has no ros__parameters")
+    params = section['ros__parameters']
+    if params is None:
+        return {}
+    if not isinstance(params, dict):
+        raise InputError(f"{name}: '{key}: ros__parameters' must be a mapping of names to "
+                         f'values (got a {type(params).__name__})')
+    flat = flatten(params)
+    for pname, val in flat.items():
+        vals = val if isinstance(val, list) else [val]
+        if any(isinstance(v, (dict, list)) for v in vals) or any(
+                not isinstance(v, (bool, int, float, str)) for v in vals):
+            raise InputError(f'{name}: parameter {pname} must be a number, string, boolean or '
+                             'a list of them')
+    return flat
+
+
+def read_params_file(path: str | Path, node_name: str | None = None) -> dict[str, Any]:
+    """Flat parameters from a ROS 2 parameter YAML: ``/**`` first, then ``node_name``'s own.
+
+    The file must be a regular UTF-8 file of at most CONFIG_LIMIT bytes (files.read_text);
+    aliases are limited (MAX_ALIASES, MAX_NODES) and every value is type-checked.
+    """
+    p = Path(path)
+    if not p.exists():
+        raise InputError(f'{p}: config file not found')
+    doc = _safe_yaml(read_text(p, 'config', CONFIG_LIMIT), str(p))
     if not isinstance(doc, dict):
         raise InputError(f'{p}: expected ROS 2 parameter YAML (node_name: ros__parameters: ...)')
     params: dict[str, Any] = {}
@@ -128,12 +209,8 @@ def read_params_file(path: str | Path, node_name: str | None = None) -> dict[str
     if not any(k in doc for k in keys):
         keys = list(doc)  # a file for one named node is fine for the offline commands
     for key in keys:
-        section = doc.get(key)
-        if section is None:
-            continue
-        if not isinstance(section, dict) or 'ros__parameters' not in section:
-            raise InputError(f"{p}: section '{key}' has no ros__parameters")
-        params.update(flatten(section['ros__parameters'] or {}))
+        if doc.get(key) is not None:
+            params.update(_parameters_of(str(p), str(key), doc[key]))
     return params
 
 
@@ -157,12 +234,18 @@ def default_config_path(name: str = 'barrier_nhtsa.yaml') -> Path:
 
 
 def parse_value(text: str) -> Any:
-    """A ``--set NAME=VALUE`` value: YAML scalar or list (``1e5``, ``true``, ``[1, 2]``)."""
-    import yaml
+    """A ``--set NAME=VALUE`` value: YAML scalar or list (``1e5``, ``true``, ``[1, 2]``).
+
+    Numbers in scientific notation without a dot (``1e5``) are strings to YAML 1.1; the type
+    checks of load_settings take them as numbers (as_number).
+    """
+    if len(text) > 10_000:
+        raise InputError(f'--set: value longer than 10000 characters ({len(text)})')
     try:
-        return yaml.safe_load(text)
-    except yaml.YAMLError:
+        value = _safe_yaml(text, '--set value')
+    except InputError:
         return text
+    return value if isinstance(value, (bool, int, float, str, list)) or value is None else text
 
 
 @dataclass
@@ -178,7 +261,8 @@ class Settings:
         ch = preset(str(self['model.preset']))
         masses = list(self['model.masses_kg'] or [])
         if masses:
-            names = ch.names if len(ch.names) == len(masses) else tuple(f'm{i + 1}' for i in range(len(masses)))
+            names = (ch.names if len(ch.names) == len(masses)
+                     else tuple(f'm{i + 1}' for i in range(len(masses))))
             ch = Chain(tuple(float(m) for m in masses), names, ch.preset)
         return ch
 
@@ -196,6 +280,8 @@ def _default_kc(n_elements: int, name: str) -> float:
 
 def _check(name: str, val: Any, spec: Param) -> Any:
     dflt = spec.default
+    if not isinstance(dflt, str):
+        val = [as_number(v) for v in val] if isinstance(val, list) else as_number(val)
     if isinstance(dflt, bool):
         if not isinstance(val, bool):
             raise InputError(f'{name}: must be true or false (got {val!r})')
@@ -229,6 +315,7 @@ def _check(name: str, val: Any, spec: Param) -> Any:
 
 def check_kc(name: str, val: Any) -> float:
     """A stiffness (N/m) or damping (N·s/m) value: finite and > 0."""
+    val = as_number(val)
     if isinstance(val, bool) or not isinstance(val, (int, float)) or not math.isfinite(val):
         raise InputError(f'{name}: must be a finite number (got {val!r})')
     if val <= 0:
@@ -265,3 +352,33 @@ def load_settings(path: str | Path | None = None, overrides: dict[str, Any] | No
     if values['scenario.kind'] == 'force' and values['scenario.duration_s'] == 0.0:
         values['scenario.duration_s'] = 0.5
     return settings
+
+
+def simulated_window_s(settings: Settings, record_end_s: float, source: str) -> float:
+    """The simulated duration [s] on the scenario.dt_s grid: scenario.duration_s, else the
+    scored window (objective.window_end_s, else the end of the record at record_end_s).
+
+    InputError when it is longer than scenario.max_duration_s (default 2 s; a crash pulse
+    lasts < 0.3 s, so a longer record is most often time written in ms), naming the options
+    that allow it on purpose.
+    """
+    dt = settings['scenario.dt_s']
+    duration = settings['scenario.duration_s']
+    limit = settings['scenario.max_duration_s']
+    allow = (f'to simulate longer on purpose, --set scenario.max_duration_s=<s> (at most '
+             f"{SCHEMA['scenario.max_duration_s'].high:g} s)")
+    if duration > limit:
+        raise InputError(f'scenario.duration_s: {duration:g} s is longer than '
+                         f'scenario.max_duration_s = {limit:g} s; {allow}')
+    if duration == 0.0:
+        window_end = settings['objective.window_end_s']
+        end = window_end if window_end > 0 else float(record_end_s)
+        if end > limit:
+            hint = (f'time written in ms? ({end:g} ms = {end / 1e3:g} s)' if end / 1e3 <= limit
+                    else 'a unit mistake in time_s?')
+            raise InputError(f'{source}: the record runs to t = {end:g} s, longer than the '
+                             f'{limit:g} s of scenario.max_duration_s (a crash pulse lasts < '
+                             f'0.3 s): {hint}; to score only its start, --set '
+                             f'objective.window_end_s=<s>; {allow}')
+        duration = np.floor(end / dt + 1e-9) * dt
+    return float(duration)

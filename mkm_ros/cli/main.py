@@ -3,6 +3,7 @@ from __future__ import annotations
 
 import argparse
 import importlib
+import os
 import sys
 import warnings
 
@@ -20,9 +21,22 @@ VERBS = {
 }
 
 
+class UsageError(InputError):
+    """A command-line mistake argparse found (unknown option, a value of the wrong type)."""
+
+
+class Parser(argparse.ArgumentParser):
+    """argparse with errors in the house format: one `mkm: error:` line, exit 2."""
+
+    def error(self, message):
+        if message.startswith('argument '):  # 'argument --particles: invalid int value: ...'
+            message = message[len('argument '):]
+        raise UsageError(f'{message} (see {self.prog} --help)')
+
+
 def build_parser(verb: str | None = None) -> argparse.ArgumentParser:
     """The `mkm` parser; only the chosen verb's module is imported (fast, and isolated)."""
-    parser = argparse.ArgumentParser(prog='mkm', description='Multiple Kelvin Model crash bench')
+    parser = Parser(prog='mkm', description='Multiple Kelvin Model crash bench')
     parser.add_argument('--version', action='version', version=f'mkm_ros {__version__}')
     sub = parser.add_subparsers(dest='verb', metavar='VERB')
     sub.required = True
@@ -42,18 +56,30 @@ def _warning_line(message, category, filename, lineno, file=None, line=None):
 
 
 def main(argv: list[str] | None = None) -> int:
+    """Run `mkm ARGV`; returns the exit status (2: a bad input, one `mkm: error:` line)."""
     argv = sys.argv[1:] if argv is None else list(argv)
     verb = next((a for a in argv if not a.startswith('-')), None)
-    args = build_parser(verb if verb in VERBS else None).parse_args(argv)
     warnings.showwarning = _warning_line
     try:
+        args = build_parser(verb if verb in VERBS else None).parse_args(argv)
         return int(args.run(args) or 0)
     except InputError as exc:
-        print(f'mkm: error: {exc}', file=sys.stderr)
+        print(f'mkm: error: {_one_line(exc)}', file=sys.stderr)
+        return 2
+    except OSError as exc:  # an input or output the user named, failing outside a reader
+        if isinstance(exc, BrokenPipeError):  # `mkm ... | head`: the reader left, stop quietly
+            sys.stdout = open(os.devnull, 'w')
+            return 1
+        where = exc.filename if exc.filename is not None else 'I/O'
+        print(f'mkm: error: {where}: {exc.strerror or exc}', file=sys.stderr)
         return 2
     except KeyboardInterrupt:
         print('mkm: interrupted', file=sys.stderr)
         return 130
+
+
+def _one_line(exc: Exception) -> str:
+    return ' '.join(str(exc).split()) or type(exc).__name__
 
 
 if __name__ == '__main__':

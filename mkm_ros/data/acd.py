@@ -20,6 +20,7 @@ accel_cfc, barrier_force_cfc, engine_accel_cfc (CFC class each channel was filte
 import dataclasses
 import os
 import tempfile
+import warnings
 from dataclasses import dataclass, field
 from pathlib import Path
 
@@ -27,6 +28,7 @@ import numpy as np
 
 from mkm_ros.data.signal import Signal
 from mkm_ros.errors import InputError
+from mkm_ros.files import DATA_LIMIT, read_text
 from mkm_ros.units import G0
 
 MIN_CONTACT_SAMPLES = 50
@@ -35,6 +37,17 @@ BARRIER_FORCE, ENGINE_ACCEL = 'barrier_force_N', 'engine_accel_mps2'
 SIGNAL_COLUMNS = (BARRIER_FORCE, ENGINE_ACCEL)  # optional; 'nan' = no valid data there
 KNOWN_COLUMNS = (TIME, ACCEL_MPS2, ACCEL_G, DEFORMATION) + SIGNAL_COLUMNS
 SPEED_KEY, MASS_KEY = 'impact_speed_mps', 'test_mass_kg'
+# Physical ranges of a vehicle crash test, checked at the edge: nothing outside them is a car
+# (the config's scenario.v0_mps has the same 100 m/s ceiling).
+MAX_SPEED_MPS = 100.0
+MIN_MASS_KG, MAX_MASS_KG = 10.0, 1.0e5
+MAX_ACCEL_G = 1000.0
+TAIL_S = 0.005  # the end of a record: its last 5 ms
+TRUNCATED_FRACTION = 0.1  # a tail still above 10 % of the peak: cut mid-pulse
+
+
+class TruncatedRecordWarning(UserWarning):
+    """The record ends before the pulse has returned near zero."""
 
 
 @dataclass
@@ -139,6 +152,10 @@ class AcdData:
             raise InputError(f'{name}: time is not strictly increasing at sample {bad} '
                              f'(t = {self.t_s[bad]!r} s after {self.t_s[bad - 1]!r} s)')
         _check_speed_mass(name, self.impact_speed_mps, self.test_mass_kg)
+        peak = float(np.max(np.abs(self.accel_mps2), initial=0.0))
+        if peak > MAX_ACCEL_G * G0:
+            raise InputError(f'{name}: acceleration reaches {peak / G0:.3g} g, beyond the '
+                             f'{MAX_ACCEL_G:g} g of any vehicle crash (a unit mistake?)')
         after = self.t_s >= 0.0
         n_after = int(np.count_nonzero(after))
         if n_after < MIN_CONTACT_SAMPLES:
@@ -154,6 +171,7 @@ class AcdData:
                 raise InputError(f'{name}: {DEFORMATION} is mostly negative (largest value '
                                  f'{d.max():.3g} m, smallest {d.min():.3g} m); crush is positive')
         self._validate_signals()
+        _warn_if_truncated(name, self.t_s[after], self.accel_mps2[after])
         return self
 
     def _validate_signals(self) -> None:
@@ -176,13 +194,37 @@ class AcdData:
                                  'of the car (flip the sign of the column)')
 
 
+def _warn_if_truncated(name: str, t: np.ndarray, a: np.ndarray) -> None:
+    """TruncatedRecordWarning when the last TAIL_S of the pulse averages more than
+    TRUNCATED_FRACTION of its peak |a|."""
+    peak = float(np.max(np.abs(a)))
+    tail = np.abs(a[t >= t[-1] - TAIL_S])
+    if tail.size < 3:
+        tail = np.abs(a[-3:])
+    level = float(np.mean(tail))
+    if peak > 0.0 and level > TRUNCATED_FRACTION * peak:
+        warnings.warn(f'{name}: the record ends at {t[-1] * 1e3:.4g} ms with the acceleration '
+                      f'still at {100 * level / peak:.0f} % of its peak ({level:.3g} m/s²): cut '
+                      'mid-pulse? The fit sees only the recorded part', TruncatedRecordWarning,
+                      stacklevel=3)
+
+
 def _check_speed_mass(name: str, speed, mass) -> None:
     if speed is None:
         raise InputError(f"{name}: impact speed is missing (add a line '# {SPEED_KEY}: <m/s>')")
     if not (np.isfinite(speed) and speed > 0.0):
         raise InputError(f'{name}: {SPEED_KEY} must be a positive number, got {speed!r}')
+    if speed > MAX_SPEED_MPS:
+        hint = (f' (km/h given as m/s? {speed:.6g} km/h = {speed / 3.6:.4g} m/s)'
+                if speed / 3.6 <= MAX_SPEED_MPS else '')
+        raise InputError(f'{name}: {SPEED_KEY} {speed:.6g} m/s is above the '
+                         f'{MAX_SPEED_MPS:g} m/s of a vehicle crash test{hint}')
     if mass is not None and not (np.isfinite(mass) and mass > 0.0):
         raise InputError(f'{name}: {MASS_KEY} must be a positive number, got {mass!r}')
+    if mass is not None and not MIN_MASS_KG <= mass <= MAX_MASS_KG:
+        raise InputError(f'{name}: {MASS_KEY} {mass:.6g} kg is outside {MIN_MASS_KG:g} kg to '
+                         f'{MAX_MASS_KG / 1e3:g} t, the range of a vehicle (tonnes or grams '
+                         'given as kg?)')
 
 
 def _metadata_float(name: str, metadata: dict[str, str], key: str) -> float | None:
@@ -197,12 +239,7 @@ def _metadata_float(name: str, metadata: dict[str, str], key: str) -> float | No
 def read_acd_csv(path) -> AcdData:
     """Read and validate an ACD CSV file (format in the module docstring)."""
     name = str(path)
-    try:
-        text = Path(path).read_text(encoding='utf-8')
-    except FileNotFoundError:
-        raise InputError(f'{name}: file not found') from None
-    except (OSError, UnicodeDecodeError) as err:
-        raise InputError(f'{name}: cannot read ({err})') from None
+    text = read_text(path, 'crash data', DATA_LIMIT)  # a UTF-8 byte-order mark is dropped
 
     metadata: dict[str, str] = {}
     header, header_line, rows, line_numbers = None, 0, [], []

@@ -18,6 +18,8 @@ Guide, positions checked on test 10146):
 A channel file holds two TAB-separated columns: time [s] and value [Y unit], raw (unfiltered),
 t = 0 at first contact, SAE axes (X forward: body deceleration is negative).
 """
+import io
+import math
 import re
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -27,6 +29,7 @@ import numpy as np
 from mkm_ros.data import ev5_signals as sig
 from mkm_ros.data.acd import AcdData
 from mkm_ros.errors import InputError
+from mkm_ros.files import DATA_LIMIT, read_text
 from mkm_ros.signals.cfc import cfc_filter, integrate_pulse, remove_bias
 from mkm_ros.units import G0, KMH
 
@@ -80,12 +83,13 @@ class Ev5Test:
         if ch.unit not in UNIT_SCALE:
             raise InputError(f"{ch.path}: unit '{ch.unit}' of curve {curve} is not supported "
                              f'({", ".join(UNIT_SCALE)})')
-        if not ch.path.is_file():
+        if not ch.path.exists():
             raise InputError(f'{ch.path}: channel file of curve {curve} not found')
+        text = read_text(ch.path, f'channel file of curve {curve}', DATA_LIMIT, 'latin-1')
         try:
-            table = np.loadtxt(ch.path, dtype=float, ndmin=2)
-        except ValueError as err:
-            raise InputError(f'{ch.path}: not a two-column numeric table ({err})') from None
+            table = np.loadtxt(io.StringIO(text), dtype=float, ndmin=2)
+        except ValueError:
+            raise InputError(f'{ch.path}: not a two-column numeric table') from None
         if table.shape[0] < 3 or table.shape[1] != 2:
             raise InputError(f'{ch.path}: expected rows of 2 TAB-separated columns (time, '
                              f'value), got shape {table.shape}')
@@ -103,12 +107,15 @@ def find_ev5(path) -> Path:
     """The .EV5 file at path, or the single one in the folder path."""
     path = Path(path)
     if path.is_dir():
-        found = sorted(p for p in path.iterdir() if p.suffix.lower() == '.ev5')
+        try:
+            found = sorted(p for p in path.iterdir() if p.suffix.lower() == '.ev5')
+        except OSError as exc:
+            raise InputError(f'{path}: cannot list the folder ({exc.strerror})') from None
         if len(found) != 1:
             raise InputError(f'{path}: expected exactly one .EV5 file in the folder, '
                              f'found {len(found)}')
         return found[0]
-    if not path.is_file():
+    if not path.exists():
         raise InputError(f'{path}: file not found')
     return path
 
@@ -140,6 +147,16 @@ def _number(path: Path, section: str, row: list[str], index: int, what: str) -> 
                          'is not a number') from None
 
 
+def _integer(path: Path, section: str, row: list[str], index: int, what: str,
+             low: int, high: int) -> int:
+    """A whole number in [low, high] (curve numbers name files: 1e300 or nan must not)."""
+    value = _number(path, section, row, index, what)
+    if not (math.isfinite(value) and value == int(value) and low <= value <= high):
+        raise InputError(f'{path}: {section} field {index} ({what}) must be a whole number '
+                         f'from {low} to {high}, got {value:g}')
+    return int(value)
+
+
 def _optional_number(row: list[str], index: int) -> float | None:
     """A descriptive field that some tests leave blank: None when absent."""
     try:
@@ -161,10 +178,7 @@ def _record(row: list[str]) -> tuple[float, float] | None:
 def read_ev5(path) -> Ev5Test:
     """Parse an EV5 header (a .EV5 file or a folder holding one) and list its channels."""
     path = find_ev5(path)
-    try:
-        text = path.read_text(encoding='latin-1')
-    except OSError as err:
-        raise InputError(f'{path}: cannot read ({err})') from None
+    text = read_text(path, 'EV5 header', DATA_LIMIT, 'latin-1')
     sections, comments = _sections(path, text)
 
     test_row = sections['TEST'][0]
@@ -187,10 +201,10 @@ def read_ev5(path) -> Ev5Test:
         if len(row) < 20:
             raise InputError(f'{path}: INSTRUMENTATION row {"|".join(row)[:40]!r}... has '
                              f'{len(row)} fields, expected 20')
-        curve = int(_number(path, 'INSTRUMENTATION', row, 1, 'curve number'))
+        curve = _integer(path, 'INSTRUMENTATION', row, 1, 'curve number', 1, 999)
         file = path.with_suffix(f'.{curve:03d}')
         channels.append(Ev5Channel(
-            curve=curve, vehicle=int(_number(path, 'INSTRUMENTATION', row, 0, 'vehicle')),
+            curve=curve, vehicle=_integer(path, 'INSTRUMENTATION', row, 0, 'vehicle', 0, 99),
             sensor=row[2].strip(), location=row[4].strip(), axis=row[5].strip(),
             unit=row[7].strip(), status=row[18].strip(), data_status=row[17].strip(),
             description=row[-1].strip(), path=file, exists=file.is_file(),

@@ -13,7 +13,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from mkm_ros.config import Settings
+from mkm_ros.config import Settings, simulated_window_s
 from mkm_ros.data.acd import AcdData
 from mkm_ros.errors import InputError
 from mkm_ros.fitting.objective import (CFC_KEYS, Objective, SignalTarget, build_objective,
@@ -205,12 +205,9 @@ def build_problem(settings: Settings, acd: AcdData) -> FitProblem:
     if settings['scenario.v0_mps'] == 0.0 and kind == 'barrier':
         notes.append(f'impact speed v0 = {v0:g} m/s from the ACD')
     dt = settings['scenario.dt_s']
-    duration = settings['scenario.duration_s']
     window_end = settings['objective.window_end_s']
-    if duration == 0.0:
-        end = window_end if window_end > 0 else float(acd.t_s[-1])
-        duration = np.floor(end / dt + 1e-9) * dt
-    scenario = Scenario(kind=kind, duration_s=float(duration), dt_s=dt, v0_mps=float(v0),
+    duration = simulated_window_s(settings, float(acd.t_s[-1]), acd.source)
+    scenario = Scenario(kind=kind, duration_s=duration, dt_s=dt, v0_mps=float(v0),
                         force_N=settings['scenario.force_N'],
                         substeps=settings['scenario.substeps'])
     target = Target.from_acd(acd, scenario.t_s, window_end)

@@ -49,8 +49,12 @@ def pulse_metrics(t_s, accel_mps2, v0_mps, deformation_m=None):
     record must last until the occupant has matched the vehicle's speed (InputError if not).
     """
     t, a, v0, dfm = _checked(t_s, accel_mps2, v0_mps, deformation_m)
-    v = v0 + cumulative_trapezoid(a, t, initial=0.0)
-    x = cumulative_trapezoid(v, t, initial=0.0)
+    with np.errstate(over='ignore', invalid='ignore'):
+        v = v0 + cumulative_trapezoid(a, t, initial=0.0)
+        x = cumulative_trapezoid(v, t, initial=0.0)
+    if not (np.all(np.isfinite(v)) and np.all(np.isfinite(x))):
+        raise InputError(f'accel_mps2: too large to integrate (|a| up to '
+                         f'{np.max(np.abs(a)):.3g} m/s², v0 {v0:.3g} m/s)')
     crush = x if dfm is None else dfm
     k_peak, k_crush = int(np.argmax(-a)), int(np.argmax(crush))
     c = float(crush[k_crush])
@@ -59,12 +63,17 @@ def pulse_metrics(t_s, accel_mps2, v0_mps, deformation_m=None):
                          else 'accel_mps2: integrated crush never positive after contact')
     v_end = float(v[-1])
     speed_back = max(0.0, -v_end)
-    return PulseMetrics(
+    metrics = PulseMetrics(
         peak_accel_mps2=float(-a[k_peak]), t_peak_s=float(t[k_peak]),
         dynamic_crush_m=c, t_dynamic_crush_s=float(t[k_crush]),
         rebound_velocity_mps=v_end, rebound_speed_mps=speed_back, restitution=speed_back / v0,
-        delta_v_mps=v0 - v_end, esw_mps2=v0 ** 2 / (2.0 * c),
+        delta_v_mps=v0 - v_end, esw_mps2=float(np.float64(v0) ** 2 / (2.0 * c)),
         olc_g=olc_mps2(t, v, x, v0) / G0)
+    bad = [k for k, val in metrics.as_dict().items() if not np.isfinite(val)]
+    if bad:
+        raise InputError(f'accel_mps2: pulse metrics out of range ({", ".join(bad)} not finite; '
+                         f'v0 {v0:.3g} m/s, crush {c:.3g} m)')
+    return metrics
 
 
 def olc_mps2(t, v, x, v0):
@@ -80,7 +89,7 @@ def olc_mps2(t, v, x, v0):
     rel = v0 * (t - t[0]) - x  # occupant ahead of the vehicle, free flight
     if rel[-1] < total:
         raise InputError(f't_s: record too short for OLC: the free occupant is only '
-                         f'{rel[-1]:.3f} m ahead at the end, it must reach {total} m')
+                         f'{rel[-1]:.3g} m ahead at the end, it must reach {total} m')
     k1 = int(np.argmax(rel >= OLC_FREE_M))  # >= 1, since rel[0] = 0
     t1 = np.interp(OLC_FREE_M, rel[k1 - 1:k1 + 1], t[k1 - 1:k1 + 1])
     x1 = v0 * (t1 - t[0]) - OLC_FREE_M  # vehicle displacement at t1
@@ -107,11 +116,15 @@ def olc_mps2(t, v, x, v0):
         return v0 * (t1 - t[0]) + v0 * tc - 0.5 * acc * tc ** 2 - xc, True
 
     hi = v0 / (tt[-1] - t1)  # first guess: occupant at rest by the end of the record
-    for _ in range(200):  # stronger deceleration: less relative travel
-        if travel(hi)[0] < total:
-            break
-        hi *= 2.0
-    acc = brentq(lambda a: travel(a)[0] - total, 0.0, hi, xtol=1e-9, rtol=1e-12)
+    with np.errstate(over='ignore', invalid='ignore'):
+        for _ in range(200):  # stronger deceleration: less relative travel
+            if travel(hi)[0] < total:
+                break
+            hi *= 2.0
+        if not (np.isfinite(hi) and travel(hi)[0] < total and travel(0.0)[0] >= total):
+            raise InputError(f'accel_mps2: no occupant deceleration brings the OLC travel to '
+                             f'{total} m (v0 {v0:.3g} m/s): values out of range')
+        acc = brentq(lambda a: travel(a)[0] - total, 0.0, hi, xtol=1e-9, rtol=1e-12)
     if not travel(acc)[1]:
         raise InputError('t_s: record too short for OLC: the occupant is still faster than '
                          'the vehicle at the end')
@@ -148,16 +161,19 @@ def _checked(t_s, accel_mps2, v0_mps, deformation_m):
     if deformation_m is not None:
         dfm = np.asarray(deformation_m, dtype=float)
         if dfm.shape != t.shape:
-            raise InputError(f'deformation_m: shape {dfm.shape} does not match t_s shape {t.shape}')
+            raise InputError(f'deformation_m: shape {dfm.shape} does not match t_s shape '
+                             f'{t.shape}')
     for name, arr in (('t_s', t), ('accel_mps2', a), ('deformation_m', dfm)):
         if arr is not None and not np.all(np.isfinite(arr)):
             raise InputError(f'{name}: NaN or inf at sample {int(np.argmin(np.isfinite(arr)))}')
     if np.any(np.diff(t) <= 0):
-        raise InputError(f't_s: not strictly increasing at sample {int(np.argmax(np.diff(t) <= 0)) + 1}')
+        bad = int(np.argmax(np.diff(t) <= 0)) + 1
+        raise InputError(f't_s: not strictly increasing at sample {bad}')
     keep = t >= 0
     if np.count_nonzero(keep) < 3:
         raise InputError('t_s: fewer than 3 samples at t >= 0 (t = 0 is first contact)')
     t, a = t[keep], a[keep]
     if np.max(-a) <= 0:
-        raise InputError('accel_mps2: never negative after contact; SAE sign wants deceleration < 0')
+        raise InputError('accel_mps2: never negative after contact; SAE sign wants '
+                         'deceleration < 0')
     return t, a, float(v0_mps), None if dfm is None else dfm[keep]

@@ -33,6 +33,7 @@ from pathlib import Path
 from typing import Any, Iterable
 
 from mkm_ros.errors import InputError
+from mkm_ros.files import file_kind
 
 PNG_DPI = 110
 
@@ -55,15 +56,6 @@ class _File:
         except OSError:
             identity = None
         return cls(shown, resolved, identity)
-
-
-def _kind(mode: int) -> str:
-    for test, name in ((stat.S_ISDIR, 'folder'), (stat.S_ISCHR, 'character device'),
-                       (stat.S_ISBLK, 'block device'), (stat.S_ISFIFO, 'pipe (FIFO)'),
-                       (stat.S_ISSOCK, 'socket')):
-        if test(mode):
-            return name
-    return 'special file'
 
 
 def finite_json(value: Any) -> Any:
@@ -213,7 +205,7 @@ class Outputs:
             raise InputError(f'{f.shown}: {label}: cannot check the output ({exc.strerror})') \
                 from None
         if mode is not None and not stat.S_ISREG(mode):
-            raise InputError(f'{f.shown}: {label} names a {_kind(mode)}, not a regular file; '
+            raise InputError(f'{f.shown}: {label} names a {file_kind(mode)}, not a regular file; '
                              'outputs only replace regular files')
         self._writable_folder(f.shown, f.resolved.parent, label, create_folders)
         return f
