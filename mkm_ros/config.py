@@ -43,7 +43,7 @@ SCHEMA: dict[str, Param] = {
     'model.preset': Param('mkm7', 'chain preset', choices=('mkm7', 'two_mass', 'single_kelvin'),
                           read_only=True),
     'model.masses_kg': Param([], 'masses rear (body) to front; empty = the preset masses', 'kg',
-                             read_only=True),
+                             1.0e-3, 1.0e5, read_only=True),
     'model.scale_to_test_mass': Param(True, 'scale the masses to the ACD test_mass_kg, keeping '
                                       'their proportions', read_only=True),
     'scenario.kind': Param('barrier', "'barrier': vehicle at v0 into a rigid barrier; 'force': "
@@ -294,6 +294,8 @@ def _check(name: str, val: Any, spec: Param) -> Any:
                 raise InputError(f'{name}: values must be finite numbers (got {v!r})')
             if spec.low is not None and v < spec.low:
                 raise InputError(f'{name}: values must be >= {spec.low:g} (got {v:g})')
+            if spec.high is not None and v > spec.high:
+                raise InputError(f'{name}: values must be <= {spec.high:g} (got {v:g})')
             out.append(float(v))
         return out
     if isinstance(dflt, str):

@@ -142,3 +142,129 @@ def test_paper_table2_reproduces_the_force_scenario_check(tmp_path, capsys):
     assert abs(res['peak_body_accel_mps2'] - 38.5) < 0.1 and abs(res['max_deformation_m'] - 1.57) < 0.01
     assert main(['simulate', '--parameters', str(tmp_path / 'none.json'), '--csv', str(tmp_path / 'x.csv')]) == 2
     assert 'none.json: file not found' in capsys.readouterr().err
+
+
+# --- issue 8: the house format everywhere, valid input accepted, limits named ----------------
+
+@pytest.mark.parametrize('argv, words', [
+    (['fit', '--particles', 'ten'], "--particles: invalid int value: 'ten' (see mkm fit --help)"),
+    (['fit', '--bogus'], 'unrecognized arguments: --bogus'),
+    (['fitt'], "invalid choice: 'fitt'"),
+    ([], 'the following arguments are required: VERB'),
+    (['simulate'], 'the following arguments are required: --csv'),
+])
+def test_argparse_errors_are_one_line(capsys, argv, words):
+    code, err = _run(capsys, argv)
+    assert code == 2 and err == [f'mkm: error: {err[0][len("mkm: error: "):]}']
+    assert words in err[0]
+
+
+def test_scientific_notation_is_a_number_in_set_and_in_yaml(tmp_path, capsys):
+    out = tmp_path / 's.json'
+    assert main(['simulate', '--set', 'k1=1e5', '--set', 'bounds.k_min=[1e4]', '--csv',
+                 str(tmp_path / 's.csv'), '--json', str(out)]) == 0
+    assert json.loads(out.read_text())['parameters']['k1'] == 1e5
+    cfg = tmp_path / 'c.yaml'
+    cfg.write_text('/**:\n  ros__parameters:\n    k2: 2e5\n    c2: 3E+3\n')
+    assert main(['simulate', '--config', str(cfg), '--csv', str(tmp_path / 's.csv'),
+                 '--json', str(out)]) == 0
+    params = json.loads(out.read_text())['parameters']
+    assert (params['k2'], params['c2']) == (2e5, 3e3)
+    assert main(['simulate', '--set', 'k1=nan', '--csv', str(tmp_path / 's.csv')]) == 2
+
+
+YAML_FAULTS = {
+    'alias bomb': ('a: &a [1,1,1,1,1,1,1,1,1]\n' + ''.join(
+        f'{c}: &{c} [{",".join([f"*{p}"] * 9)}]\n' for p, c in zip('abcdefg', 'bcdefgh')),
+        'YAML aliases are expanded'),
+    'binary': (bytes(range(256)) * 8, 'is not UTF-8 text'),
+    'params list': ('/**:\n  ros__parameters: [1, 2]\n', 'must be a mapping of names'),
+    'deep': ('[' * 3000 + ']' * 3000, 'nested too deeply'),
+    'a value of a bad type': ('/**:\n  ros__parameters:\n    k1: [{a: 1}]\n', 'parameter k1 must'),
+    'too large': ('#' * (2 << 20), 'larger than the limit of 1 MiB'),
+}
+
+
+@pytest.mark.parametrize('case', sorted(YAML_FAULTS))
+def test_bad_config_files_give_one_line(tmp_path, capsys, case):
+    text, words = YAML_FAULTS[case]
+    cfg = tmp_path / 'c.yaml'
+    cfg.write_bytes(text if isinstance(text, bytes) else text.encode())
+    code, err = _run(capsys, ['fit', '--config', str(cfg), '--quiet'])
+    assert code == 2 and len(err) == 1 and words in err[0], err
+
+
+def test_a_record_longer_than_a_crash_is_refused_unless_asked_for(tmp_path, capsys):
+    t = np.arange(-10.0, 300.0, 1.0)  # written in ms: a 0.3 s pulse that looks like 300 s
+    a = np.where((t >= 0) & (t < 100), -150.0 * np.sin(np.pi * np.clip(t, 0, 100) / 100), 0.0)
+    rows = [f'{ti:g},{ai:.6f}' for ti, ai in zip(t, a)]
+    code, err = _run(capsys, ['fit', '--acd', _acd(tmp_path / 'ms.csv', rows=rows,
+                                                   header='time_s,accel_mps2'), '--quiet'])
+    assert code == 2 and len(err) == 1
+    assert 'runs to t = 299 s, longer than the 2 s of scenario.max_duration_s' in err[0]
+    assert 'time written in ms? (299 ms = 0.299 s)' in err[0]
+    t = np.arange(-0.01, 3.0, 1e-3)  # a genuinely long record: allowed on request
+    a = np.where((t >= 0) & (t < 0.1), -150.0 * np.sin(np.pi * np.clip(t, 0, 0.1) / 0.1), 0.0)
+    long = _acd(tmp_path / 'long.csv', rows=[f'{ti:.4f},{ai:.6f}' for ti, ai in zip(t, a)],
+                header='time_s,accel_mps2')
+    tiny = ['--particles', '2', '--iterations', '1', '--quiet']
+    assert main(['fit', '--acd', long] + tiny) == 2
+    assert main(['fit', '--acd', long, '--set', 'scenario.max_duration_s=3.5'] + tiny) == 0
+    assert main(['fit', '--acd', long, '--set', 'objective.window_end_s=0.3'] + tiny) == 0
+
+
+def test_json_outputs_are_strict(tmp_path, capsys):
+    out = tmp_path / 'fit.json'  # this pulse never rebounds: a % error against 0 is undefined
+    assert main(['fit', '--acd', _acd(tmp_path / 'a.csv'), '--particles', '4', '--iterations',
+                 '2', '--json', str(out), '--quiet']) == 0
+    res = json.loads(out.read_text(), parse_constant=lambda c: pytest.fail(f'{c} in the JSON'))
+    assert res['metrics']['pulse']['rebound_speed_mps']['data'] == 0.0
+
+
+def _mount_tmpfs(folder, options):
+    folder.mkdir()
+    ok = subprocess.run(['mount', '-t', 'tmpfs', '-o', options, 'none', str(folder)],
+                        capture_output=True).returncode == 0
+    if not ok:
+        pytest.skip('cannot mount a tmpfs here (needs root)')
+
+
+@pytest.mark.parametrize('fault', ['read-only', 'full'])
+def test_plots_on_a_read_only_or_full_file_system(tmp_path, capsys, fault):
+    fs = tmp_path / 'fs'
+    _mount_tmpfs(fs, 'ro,size=1m' if fault == 'read-only' else 'size=200k')
+    try:
+        if fault == 'full':  # leave less room than the plots need
+            (fs / 'filler').write_bytes(b'x' * (180 << 10))
+        code, err = _run(capsys, ['fit', '--acd', _acd(tmp_path / 'a.csv'), '--particles', '2',
+                                  '--iterations', '1', '--json', str(fs / 'f.json'), '--quiet'])
+        words = 'not writable' if fault == 'read-only' else 'No space left on device'
+        errors = [ln for ln in err if ln.startswith('mkm: error: ')]
+        assert code == 2 and errors == err[-1:] and words in err[-1], err
+        assert sorted(p.name for p in fs.iterdir()) == ([] if fault == 'read-only'
+                                                        else ['filler'])
+    finally:
+        subprocess.run(['umount', str(fs)], check=True)
+
+
+def test_plots_naming_an_existing_file_or_folder(tmp_path, capsys):
+    acd = _acd(tmp_path / 'a.csv')
+    (tmp_path / 'file').write_text('keep')
+    code, err = _run(capsys, ['fit', '--acd', acd, '--plots', str(tmp_path / 'file'), '--quiet'])
+    assert code == 2 and len(err) == 1 and 'exists and is not a folder' in err[0]
+    (tmp_path / 'p').mkdir()
+    (tmp_path / 'p' / 'fit_acceleration.png').mkdir()
+    code, err = _run(capsys, ['fit', '--acd', acd, '--plots', str(tmp_path / 'p'), '--quiet'])
+    assert code == 2 and len(err) == 1 and 'names a folder, not a regular file' in err[0]
+    assert (tmp_path / 'file').read_text() == 'keep'
+
+
+def test_every_error_path_of_a_real_process_is_one_line(tmp_path):
+    env = dict(os.environ, PYTHONPATH=ROOT)
+    (tmp_path / 'r.mcap').write_bytes(b'\x89MCAP0\r\n' + bytes(range(256)) * 4)
+    for argv in (['fit', '--particles', 'ten'], ['compare', str(tmp_path / 'r.mcap')],
+                 ['simulate', '--csv', '/dev/null']):
+        p = subprocess.run([sys.executable, '-m', 'mkm_ros', *argv], capture_output=True,
+                           text=True, env=env, timeout=60)
+        lines = p.stderr.strip().splitlines()
+        assert p.returncode == 2 and len(lines) == 1 and lines[0].startswith('mkm: error: ')

@@ -1,11 +1,13 @@
 """ACD CSV and NHTSA EV5 readers, on the real test 10146 and on deliberately broken files."""
+import os
+import re
 import shutil
 from pathlib import Path
 
 import numpy as np
 import pytest
 
-from mkm_ros.data.acd import AcdData, read_acd_csv, write_acd_csv
+from mkm_ros.data.acd import AcdData, TruncatedRecordWarning, read_acd_csv, write_acd_csv
 from mkm_ros.data.ev5 import body_channels, ev5_to_acd, read_ev5
 from mkm_ros.data.ev5_signals import DataWarning
 from mkm_ros.data.load import bundled_acd_path, load_acd
@@ -377,3 +379,78 @@ def test_ev5_missing_or_broken_channel_file(tmp_path):
     (tmp_path / 'v10146.094').unlink()
     with pytest.raises(InputError, match='no rear-seat-crossmember X accelerometer'):
         load_acd(path)
+
+
+# --- hardening (issue 8): special files, limits, physical ranges, truncation ------------------
+
+def _pulse_csv(path, speed='15.0', mass='1500', end=0.2, scale=1.0, prefix=b'', nl='\n'):
+    t = np.arange(-0.01, end, 1e-3)
+    a = np.where((t >= 0) & (t < 0.1), -150.0 * np.sin(np.pi * np.clip(t, 0, 0.1) / 0.1), 0.0)
+    lines = [f'# impact_speed_mps: {speed}', f'# test_mass_kg: {mass}', 'time_s,accel_mps2']
+    lines += [f'{ti:.4f},{ai * scale:.6g}' for ti, ai in zip(t, a)]
+    path.write_bytes(prefix + (nl.join(lines) + nl).encode())
+    return path
+
+
+def test_special_and_oversized_files_are_refused_before_reading(tmp_path):
+    fifo = tmp_path / 'fifo.csv'
+    os.mkfifo(fifo)  # reading it would block until a writer comes
+    zero = tmp_path / 'zero.csv'
+    zero.symlink_to('/dev/zero')  # reading it would never end
+    folder = tmp_path / 'folder.csv'
+    folder.mkdir()
+    big = tmp_path / 'big.csv'
+    with open(big, 'wb') as fh:
+        fh.truncate(65 << 20)  # sparse: 65 MiB without writing them
+    for path, words in ((fifo, 'pipe (FIFO), not a regular file'),
+                        (zero, 'character device, not a regular file'),
+                        (folder, 'a folder, not a regular file'),
+                        (big, 'larger than the limit of 64 MiB')):
+        with pytest.raises(InputError, match=re.escape(words)):
+            load_acd(path)
+    ev5 = tmp_path / 'ev5'
+    shutil.copytree(BUNDLED.parent, ev5)
+    (ev5 / 'v10146.093').unlink()
+    os.mkfifo(ev5 / 'v10146.093')
+    with pytest.raises(InputError, match='093: channel file of curve 93 is a pipe'):
+        load_acd(ev5)
+
+
+def test_bom_and_crlf_are_accepted(tmp_path):
+    plain = read_acd_csv(_pulse_csv(tmp_path / 'a.csv'))
+    bom = read_acd_csv(_pulse_csv(tmp_path / 'b.csv', prefix=b'\xef\xbb\xbf', nl='\r\n'))
+    np.testing.assert_array_equal(bom.accel_mps2, plain.accel_mps2)
+    assert bom.impact_speed_mps == 15.0
+
+
+@pytest.mark.parametrize('kwargs, words', [
+    ({'speed': '150'}, 'above the 100 m/s of a vehicle crash test (km/h given as m/s? 150 km/h'),
+    ({'speed': '1e308'}, 'above the 100 m/s'),
+    ({'speed': '1e-300'}, 'below the 0.1 m/s'),
+    ({'mass': '1e-300'}, 'outside 10 kg to 100 t'),
+    ({'mass': '2e5'}, 'outside 10 kg to 100 t'),
+    ({'scale': 1e306}, 'beyond the 1000 g of any vehicle crash'),
+    ({'scale': 70.0}, 'beyond the 1000 g'),
+])
+def test_physical_ranges_are_checked_at_the_edge(tmp_path, kwargs, words):
+    with pytest.raises(InputError, match=re.escape(words)):
+        read_acd_csv(_pulse_csv(tmp_path / 'a.csv', **kwargs))
+
+
+def test_a_record_cut_mid_pulse_is_warned_about(tmp_path, recwarn):
+    read_acd_csv(_pulse_csv(tmp_path / 'full.csv'))
+    load_acd()
+    assert not [w for w in recwarn if issubclass(w.category, TruncatedRecordWarning)]
+    with pytest.warns(TruncatedRecordWarning, match=r'ends at 69 ms .* cut mid-pulse'):
+        read_acd_csv(_pulse_csv(tmp_path / 'cut.csv', end=0.07))
+
+
+@pytest.mark.parametrize('curve', ['1e300', 'nan', '0', '1000', '93.5', 'abc'])
+def test_ev5_curve_numbers_must_be_whole_numbers_naming_a_file(tmp_path, curve):
+    ev5 = tmp_path / 'ev5'
+    shutil.copytree(BUNDLED.parent, ev5)
+    head = ev5 / 'v10146.EV5'
+    text = head.read_text(encoding='latin-1').replace('\n1|93|', f'\n1|{curve}|')
+    head.write_text(text, encoding='latin-1')
+    with pytest.raises(InputError, match='curve number'):
+        load_acd(ev5)

@@ -9,13 +9,14 @@ from __future__ import annotations
 
 import io
 import json
-from pathlib import Path
 
 import numpy as np
 
 from mkm_ros.cli.common import (add_config_arguments, outputs_from_args, problem_from_args,
                                 settings_from_args)
+from mkm_ros.config import check_kc
 from mkm_ros.errors import InputError
+from mkm_ros.files import CONFIG_LIMIT, read_text
 from mkm_ros.model.chain import PAPER_C_INIT, PAPER_C_OPT, PAPER_K_INIT, PAPER_K_OPT
 from mkm_ros.reporting.progress import info
 
@@ -38,14 +39,19 @@ def _parameters(src: str, problem) -> np.ndarray:
             raise InputError(f'--parameters {src}: the paper tables are for 7 masses')
         k, c = (PAPER_K_INIT, PAPER_C_INIT) if src == 'table1' else (PAPER_K_OPT, PAPER_C_OPT)
         return np.array(k + c, dtype=float)
+    text = read_text(src, '--parameters JSON', CONFIG_LIMIT)
     try:
-        params = json.loads(Path(src).read_text())['parameters']
-        return problem.vector(params)
-    except FileNotFoundError:
-        raise InputError(f'{src}: file not found') from None
-    except (ValueError, KeyError, TypeError):
+        params = json.loads(text, parse_constant=_no_constant)['parameters']
+        return np.array([check_kc(n, params[n]) for n in problem.names])
+    except (ValueError, KeyError, TypeError) as exc:
+        if isinstance(exc, InputError):
+            raise InputError(f'{src}: {exc}') from None
         raise InputError(f'{src}: expected the JSON of `mkm fit` with a "parameters" object '
                          f'holding {", ".join(problem.names)}') from None
+
+
+def _no_constant(name: str):
+    raise ValueError(f'{name} is not a number')
 
 
 def run(args) -> int:

@@ -39,7 +39,7 @@ KNOWN_COLUMNS = (TIME, ACCEL_MPS2, ACCEL_G, DEFORMATION) + SIGNAL_COLUMNS
 SPEED_KEY, MASS_KEY = 'impact_speed_mps', 'test_mass_kg'
 # Physical ranges of a vehicle crash test, checked at the edge: nothing outside them is a car
 # (the config's scenario.v0_mps has the same 100 m/s ceiling).
-MAX_SPEED_MPS = 100.0
+MIN_SPEED_MPS, MAX_SPEED_MPS = 0.1, 100.0
 MIN_MASS_KG, MAX_MASS_KG = 10.0, 1.0e5
 MAX_ACCEL_G = 1000.0
 TAIL_S = 0.005  # the end of a record: its last 5 ms
@@ -214,6 +214,9 @@ def _check_speed_mass(name: str, speed, mass) -> None:
         raise InputError(f"{name}: impact speed is missing (add a line '# {SPEED_KEY}: <m/s>')")
     if not (np.isfinite(speed) and speed > 0.0):
         raise InputError(f'{name}: {SPEED_KEY} must be a positive number, got {speed!r}')
+    if speed < MIN_SPEED_MPS:
+        raise InputError(f'{name}: {SPEED_KEY} {speed:.6g} m/s is below the {MIN_SPEED_MPS:g} m/s '
+                         'of any impact')
     if speed > MAX_SPEED_MPS:
         hint = (f' (km/h given as m/s? {speed:.6g} km/h = {speed / 3.6:.4g} m/s)'
                 if speed / 3.6 <= MAX_SPEED_MPS else '')

@@ -207,7 +207,7 @@ def read_ev5(path) -> Ev5Test:
             curve=curve, vehicle=_integer(path, 'INSTRUMENTATION', row, 0, 'vehicle', 0, 99),
             sensor=row[2].strip(), location=row[4].strip(), axis=row[5].strip(),
             unit=row[7].strip(), status=row[18].strip(), data_status=row[17].strip(),
-            description=row[-1].strip(), path=file, exists=file.is_file(),
+            description=row[-1].strip(), path=file, exists=file.exists(),
             record_s=_record(row)))
 
     number = next((m.group(1) for c in comments
