@@ -6,6 +6,7 @@ import json
 import os
 import shutil
 import stat
+import subprocess
 
 import numpy as np
 import pytest
@@ -193,3 +194,17 @@ def test_an_input_appearing_after_the_claim_is_still_refused(tmp_path):
 
 def test_strict_json_text():
     assert json_text({'x': float('-inf')}) == '{\n  "x": null\n}\n'
+
+
+def test_a_killed_writers_temporary_file_is_removed_by_the_next_commit(tmp_path):
+    dead = subprocess.Popen(['true'])
+    dead.wait()
+    stale = tmp_path / f'.r.json.{dead.pid}.abc.tmp'
+    alive = tmp_path / f'.r.json.{os.getpid()}.def.tmp'
+    for p in (stale, alive):
+        p.write_text('partial')
+    out = Outputs()
+    out.claim(tmp_path / 'r.json', '--json')
+    out.add_json(tmp_path / 'r.json', {})
+    out.commit()
+    assert not stale.exists() and alive.exists()  # a live writer's file is left alone

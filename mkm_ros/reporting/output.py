@@ -17,7 +17,8 @@ Rules (issue 8), the same for every front (the `mkm` verbs and the nodes):
   a data value of 0) is written as ``null``; numpy scalars and arrays become JSON numbers/lists.
 
 A SIGKILL can only leave a complete old file or a complete new one, plus at worst a hidden
-``.<name>.*.tmp`` file beside it.
+``.<name>.<pid>.*.tmp`` file beside it, which the next commit to that name removes once
+process <pid> is gone.
 """
 from __future__ import annotations
 
@@ -233,8 +234,28 @@ def _make_folders(folder: Path) -> list[Path]:
     return list(reversed(missing))
 
 
+def _remove_stale_temps(target: Path) -> None:
+    """Remove the temporary files of target left by writers that were killed."""
+    try:
+        entries = list(os.scandir(target.parent))
+    except OSError:
+        return
+    prefix = f'.{target.name}.'
+    for entry in entries:
+        pid = entry.name[len(prefix):].split('.', 1)[0]
+        if entry.name.startswith(prefix) and entry.name.endswith('.tmp') and pid.isdigit():
+            try:
+                os.kill(int(pid), 0)
+            except ProcessLookupError:  # its writer is gone
+                _unlink(entry.path)
+            except OSError:  # alive under another user, or unknowable: keep it
+                pass
+
+
 def _write_temp(target: Path, data: bytes) -> str:
-    fd, tmp = tempfile.mkstemp(dir=target.parent, prefix=f'.{target.name}.', suffix='.tmp')
+    _remove_stale_temps(target)
+    fd, tmp = tempfile.mkstemp(dir=target.parent, prefix=f'.{target.name}.{os.getpid()}.',
+                               suffix='.tmp')
     try:
         with os.fdopen(fd, 'wb') as fh:
             fh.write(data)
