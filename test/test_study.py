@@ -18,9 +18,9 @@ from mkm_ros.errors import InputError
 from mkm_ros.fitting.engine import Engine
 from mkm_ros.fitting.fit import fit
 from mkm_ros.fitting.study import (PAPER_BASE, PAPER_SWEEPS, FitTask, Setting, SettingStats,
-                                   Sweep, collect, compare, comparison_table, conclusion,
-                                   expand_acd, nested, on_bound_table, plan_study, run_fit_task,
-                                   sweep_table, welch)
+                                   Sweep, collect, compare, expand_acd, nested, paired, plan_study,
+                                   run_fit_task, welch)
+from mkm_ros.reporting.study import comparison_table, conclusion, on_bound_table, sweep_table
 
 BARRIER = str(default_config_path('barrier_nhtsa.yaml'))
 TINY_SWEEPS = (Sweep('Ni', 'iterations', (3, 5)), Sweep('Np', 'particles', (4, 6)),
@@ -246,3 +246,24 @@ def test_paper_sweeps_are_the_papers():
     assert {s.name: s.values for s in PAPER_SWEEPS} == {
         'Ni': (40, 60, 80, 100), 'Np': (20, 30, 40, 50), 'iw': (0.9, 1.0, 1.1, 1.2)}
     assert PAPER_BASE == Setting(80, 40, 0.9)
+
+
+def test_t_tests_from_scipy_give_the_hand_written_numbers():
+    """Figures of the hand-written Welch and paired tests this replaced (same fixture)."""
+    def st(iters, errs):
+        return SettingStats(Setting(iters, 5, 0.9), list(range(1, len(errs) + 1)),
+                            np.array(errs), [{'error': e, 'history': [e]} for e in errs], [])
+
+    a, b = st(10, [5.0, 5.2, 4.9, 5.1, 5.3]), st(20, [3.0, 3.1, 2.9, 3.05, 3.4])
+    for c, ref in ((welch(a, b), (-2.0099999999999993, 0.10999999999999995, -18.272727272727277,
+                                  7.7660787693939755, 1.1628118401122515e-07)),
+                   (paired(a, b), (-2.01, 0.033166247903554005, -60.60378026013047, 4,
+                                   4.439811157814173e-07))):
+        assert (c.diff, c.se, c.t, c.df, c.p) == pytest.approx(ref, rel=1e-9)
+    errs = {10: [5.0, 5.2, 4.9, 5.1], 20: [3.0, 3.1, 2.9, 3.05], 30: [3.1, 2.8, 3.2, None]}
+    assert comparison_table(_fake(errs))[1] == [
+        ['Ni', '10', '20', 'Welch', '+2.037', '0.077', '26.33', '5.2', '9.74e-07', 'yes'],
+        ['Ni', '30', '20', 'Welch', '+0.021', '0.128', '0.16', '2.5', '0.882', 'no']]
+    flat = st(30, [5.0, 5.2, 4.9, 5.1, 5.3])
+    flat.errors = a.errors + 0.5  # the same shift on every seed: exact
+    assert paired(a, flat).p == 0.0 and math.isinf(paired(a, flat).t)

@@ -15,10 +15,10 @@ from mkm_ros.config import default_config_path
 from mkm_ros.data.load import input_files
 from mkm_ros.errors import InputError
 from mkm_ros.fitting.engine import Engine
-from mkm_ros.fitting.study import (campaign_table, csv_text, expand_acd, markdown, plan_campaign,
-                                   run_fit_task)
+from mkm_ros.fitting.study import expand_acd, plan_campaign, run_fit_task
 from mkm_ros.reporting.output import Outputs
 from mkm_ros.reporting.progress import info
+from mkm_ros.reporting.study import campaign_table, csv_text, markdown
 
 
 def add_engine_arguments(p) -> None:

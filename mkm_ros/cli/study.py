@@ -20,8 +20,9 @@ from mkm_ros.config import default_config_path
 from mkm_ros.data.load import input_files
 from mkm_ros.errors import InputError
 from mkm_ros.fitting.study import (PAPER_BASE, PAPER_SWEEPS, FitTask, Setting, Sweep, collect,
-                                   plan_study, report, study_files, write_study)
+                                   plan_study)
 from mkm_ros.reporting.output import Outputs
+from mkm_ros.reporting.study import report, study_files, write_study
 from mkm_ros.reporting.progress import info
 
 SCENARIO_CONFIGS = ('paper_myvi.yaml', 'barrier_nhtsa.yaml')
