@@ -19,7 +19,7 @@ from pathlib import Path
 import numpy as np
 
 ROOT = Path(__file__).resolve().parent.parent
-OUTPUTS = ('f.json', 'f_acceleration.png', 'f_deformation.png', 'f_convergence.png')
+OUTPUTS = ('f.json', 'f_acceleration.png', 'f_deformation.png', 'f_convergence.png')  # at least
 FIT = ['fit', '--particles', '10', '--iterations', '10', '--quiet']
 
 
@@ -102,9 +102,11 @@ def kill_loop(folder: Path, kills: int, seed: int = 8) -> Tally:
     t0 = time.perf_counter()
     assert _start(folder).wait(120) == 0, 'the uninterrupted run failed'
     tally.run_s = time.perf_counter() - t0
+    outputs = sorted(p.name for p in folder.iterdir() if not p.name.startswith('.'))
+    assert set(OUTPUTS) <= set(outputs), outputs
     seen: set = set()
     for k in range(kills):
-        inodes = {n: os.stat(folder / n).st_ino for n in OUTPUTS}
+        inodes = {n: os.stat(folder / n).st_ino for n in outputs}
         proc = _start(folder)
         if k % 2:
             _wait_for_writing(folder, proc, 4 * tally.run_s + 10, seen)
@@ -115,7 +117,7 @@ def kill_loop(folder: Path, kills: int, seed: int = 8) -> Tally:
         proc.wait(60)
         tally.kills += 1
         replaced = 0
-        for name in OUTPUTS:
+        for name in outputs:
             path = folder / name
             if not path.exists():
                 tally.damaged.append((k, name, 'missing'))
@@ -126,7 +128,7 @@ def kill_loop(folder: Path, kills: int, seed: int = 8) -> Tally:
         if replaced == 0:
             tally.before_write += not (temps - seen)
             tally.writing_temps += bool(temps - seen)
-        elif replaced == len(OUTPUTS):
+        elif replaced == len(outputs):
             tally.after_write += 1
         else:
             tally.mid_commit += 1

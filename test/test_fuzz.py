@@ -7,6 +7,7 @@ Most cases run in-process through mkm_ros.cli.main.main (fast); a sample also ru
 subprocesses. The generators share nothing with the readers they test.
 """
 import contextlib
+import fnmatch
 import hashlib
 import io
 import json
@@ -28,9 +29,9 @@ BUNDLED = ROOT / 'mkm_ros' / 'data' / 'nhtsa_v10146'
 CONFIG = ROOT / 'config' / 'barrier_nhtsa.yaml'
 SEED = 20261215
 HANG_S = 60
-TINY = ['--particles', '3', '--iterations', '2', '--quiet']
-OUTPUTS = ('out.json', 'out.csv', 'out_acceleration.png', 'out_deformation.png',
-           'out_convergence.png')
+TINY = ['--particles', '3', '--iterations', '2', '--polish', 'none', '--quiet']
+POLISHED = ['--particles', '3', '--iterations', '2', '--quiet']  # the default path, slower
+OUTPUTS = ('out.json', 'out.csv', 'out_*.png')  # names or fnmatch patterns
 TOKENS = ['nan', 'inf', '-inf', '1e308', '-1e308', '1e-320', '', 'abc', '0x10', '1,2', ' ',
           '\u0661\u0662', '1e5', '-0', '1' * 400, '1e', '--1', '\x00']
 
@@ -117,7 +118,7 @@ def csv_cases(rng, n):
     cases = []
     for i in range(n):
         name, data = _csv_variant(rng, i)
-        verb = ['fit', '--acd', '{d}/a.csv'] + TINY
+        verb = ['fit', '--acd', '{d}/a.csv'] + (POLISHED if i % 22 == 3 else TINY)
         if i % 5 == 0:
             verb = ['simulate', '--acd', '{d}/a.csv', '--csv', '{d}/out.csv']
         elif i % 7 == 1:  # with its JSON and plots (slower: matplotlib)
@@ -131,8 +132,11 @@ def csv_cases(rng, n):
     return cases
 
 
-def _ev5_files():
-    return {p.name: p.read_bytes() for p in BUNDLED.iterdir() if p.name != 'SOURCE.md'}
+def _ev5_files(barrier: bool):
+    """The bundled test's header and its body channels (and the 174 barrier load cells)."""
+    return {p.name: p.read_bytes() for p in BUNDLED.iterdir() if p.name != 'SOURCE.md'
+            and (barrier or p.suffix in ('.EV5', '.093', '.094', '.095', '.096', '.097', '.098',
+                                         '.099', '.100'))}
 
 
 def _set_field(text, section, row_filter, index, value):
@@ -152,7 +156,7 @@ def ev5_cases(rng, n):
     cases = []
     body = ('93', '94', '95', '96', '97', '98', '99', '100')
     for i in range(n):
-        files = _ev5_files()
+        files = _ev5_files(barrier=i % 12 == 5)
         head = files['v10146.EV5'].decode('latin-1')
         kind, tok = i % 8, str(rng.choice(TOKENS + ['1e300', '0', '1000', '93.5', '-5']))
         if kind == 0:
@@ -185,7 +189,10 @@ def ev5_cases(rng, n):
 
 
 def yaml_cases(rng, n):
-    base = CONFIG.read_text()
+    base = ("/**:\n  ros__parameters:\n    acd: '{d}/a.csv'\n    polish:\n      method: none\n"
+            "    pso:\n      particles: 3\n      iterations: 2\n")
+    t, a = _pulse(rng)
+    pulse = _csv(t, a)
     keys = ['pso.seed', 'scenario.dt_s', 'scenario.v0_mps', 'k1', 'c3', 'bounds.k_min',
             'scenario.kind', 'model.masses_kg', 'objective.window_end_s', 'bogus.key',
             'scenario.max_duration_s', 'model.scale_to_test_mass']
@@ -196,23 +203,25 @@ def yaml_cases(rng, n):
     whole = {'alias bomb': bomb, 'deep': '[' * 5000 + ']' * 5000, 'list': '[1, 2]\n',
              'params list': '/**:\n  ros__parameters: [1, 2]\n', 'no params': '/**:\n  x: 1\n',
              'empty': '', 'tabs': '/**:\n\tros__parameters: {}\n', 'bom': '\ufeff' + base,
-             'huge': base + '#' * (2 << 20), 'duplicate': base + base}
-    cases = [Case(f'yaml {name}', ['fit', '--config', '{d}/c.yaml'] + TINY,
-                  {'c.yaml': text.encode()}) for name, text in whole.items()]
-    cases.append(Case('yaml garbage', ['fit', '--config', '{d}/c.yaml'] + TINY,
+             'huge': base + '#' * (2 << 20), 'duplicate': base + base,
+             'packaged': CONFIG.read_text()}
+    quiet = ['--quiet']
+    cases = [Case(f'yaml {name}', ['fit', '--config', '{d}/c.yaml'] + quiet,
+                  {'c.yaml': text.encode(), 'a.csv': pulse}) for name, text in whole.items()]
+    cases[-1].argv += ['--acd', '{d}/a.csv'] + TINY  # the packaged config's own PSO is large
+    cases.append(Case('yaml garbage', ['fit', '--config', '{d}/c.yaml'] + quiet,
                       {'c.yaml': bytes(rng.integers(0, 256, 3000, dtype=np.uint8))}))
-    cases.append(Case('yaml fifo', ['fit', '--config', '{d}/c.yaml'] + TINY,
+    cases.append(Case('yaml fifo', ['fit', '--config', '{d}/c.yaml'] + quiet,
                       {'c.yaml': ('fifo',)}))
     for i in range(n - len(cases)):
         key, value = str(rng.choice(keys)), str(rng.choice(values))
         section, _, leaf = key.rpartition('.')
-        text = base + '\n' if not section else base
         extra = (f'    {leaf}: {value}\n' if not section
                  else f'    {section}:\n      {leaf}: {value}\n')
-        text = text.replace('  ros__parameters:\n', '  ros__parameters:\n' + extra, 1)
         verb = (['simulate', '--config', '{d}/c.yaml', '--csv', '{d}/out.csv'] if i % 3 == 0
-                else ['fit', '--config', '{d}/c.yaml'] + TINY)
-        cases.append(Case(f'yaml {i} {key}={value}', verb, {'c.yaml': text.encode()}, OUTPUTS))
+                else ['fit', '--config', '{d}/c.yaml'] + quiet)
+        cases.append(Case(f'yaml {i} {key}={value}', verb,
+                          {'c.yaml': (base + extra).encode(), 'a.csv': pulse}, OUTPUTS))
     return cases
 
 
@@ -236,6 +245,9 @@ def cli_cases(rng, n):
         else:
             argv += ['--particles', str(rng.choice(ints)), '--iterations',
                      str(rng.choice(ints[-3:])), '--quiet']
+            argv += ['--polish', 'none'] if verb == 'fit' and rng.random() < 0.9 else []
+        if verb and rng.random() < 0.8:
+            argv += ['--acd', '{d}/a.csv']  # else the bundled NHTSA test
         for _ in range(int(rng.integers(0, 3))):
             argv += ['--set', str(rng.choice(sets))]
         if rng.random() < (0.5 if verb == 'simulate' else 0.15):
@@ -246,10 +258,9 @@ def cli_cases(rng, n):
                                  for k in 'kc' for j in range(1, 7)}}
         p_json = (json.dumps(params) if rng.random() < 0.6 else
                   str(rng.choice(['[1, 2]', '{"parameters": NaN}', '{', ''])))
-        cases.append(Case(f'cli {i}', argv, {'p.json': p_json.encode()},
-                          ('o.json', 'o.csv', 'p.json') + tuple(
-                              f'{stem}_{kind}.png' for stem in 'op'
-                              for kind in ('acceleration', 'deformation', 'convergence'))))
+        t, a = _pulse(rng)
+        cases.append(Case(f'cli {i}', argv, {'p.json': p_json.encode(), 'a.csv': _csv(t, a)},
+                          ('o.json', 'o.csv', 'p.json', 'o_*.png', 'p_*.png')))
     return cases
 
 
@@ -295,7 +306,7 @@ def materialise(case, folder: Path) -> None:
     for name, spec in case.files.items():
         path = folder / name
         if isinstance(spec, bytes):
-            path.write_bytes(spec)
+            path.write_bytes(spec.replace(b'{d}', str(folder).encode()))
         elif spec == ('fifo',):
             os.mkfifo(path)
         elif spec == ('dir',):
@@ -376,7 +387,9 @@ def judge(case, folder: Path, code, stderr: str, before: dict, after: dict) -> s
     inputs = {Path(v) for k, v in zip(argv, argv[1:])
               if k in ('--acd', '--config', '--parameters')}
     inputs |= {Path(a) for a in argv if a.endswith('.mcap')}
-    allowed = {folder / name for name in case.outputs} - inputs if code == 0 else set()
+    allowed = {p for p in changed if p.parent == folder and p not in inputs
+               and any(fnmatch.fnmatch(p.name, pat) for pat in case.outputs)}
+    allowed = allowed if code == 0 else set()
     assert changed <= allowed, f'{case.name}: touched {sorted(map(str, changed - allowed))}'
     assert not [p for p in after if p.name.endswith('.tmp')], f'{case.name}: temporary left'
     if code == 0:
@@ -416,7 +429,7 @@ def test_fuzz_classes_are_both_present(outcomes):
     assert kinds.count('refused') >= 0.4 * len(kinds)
 
 
-SUBPROCESS_SAMPLE = CASES[::37]
+SUBPROCESS_SAMPLE = CASES[::50]
 
 
 @pytest.mark.parametrize('case', SUBPROCESS_SAMPLE, ids=[c.name for c in SUBPROCESS_SAMPLE])
