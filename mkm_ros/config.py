@@ -248,6 +248,17 @@ def parse_value(text: str) -> Any:
     return value if isinstance(value, (bool, int, float, str, list)) or value is None else text
 
 
+def parse_overrides(items) -> dict[str, Any]:
+    """NAME=VALUE strings (``--set``) as {name: value} overrides (values: parse_value)."""
+    overrides = {}
+    for item in items:
+        if '=' not in item:
+            raise InputError(f"--set: expected NAME=VALUE (got '{item}')")
+        name, value = item.split('=', 1)
+        overrides[name.strip()] = parse_value(value)
+    return overrides
+
+
 @dataclass
 class Settings:
     """Validated flat parameters (SCHEMA names plus k1..kE, c1..cE)."""

@@ -3,10 +3,9 @@ from __future__ import annotations
 
 from pathlib import Path
 
-from mkm_ros.config import Settings, default_config_path, load_settings, parse_value
+from mkm_ros.config import Settings, default_config_path, load_settings, parse_overrides
 from mkm_ros.data.acd import AcdData
 from mkm_ros.data.load import input_files, load_acd
-from mkm_ros.errors import InputError
 from mkm_ros.fitting.problem import FitProblem, build_problem
 from mkm_ros.reporting.output import Outputs
 from mkm_ros.reporting.progress import Progress, info
@@ -31,12 +30,7 @@ def add_config_arguments(p, acd: bool = True, pso: bool = False) -> None:
 
 def overrides_from_args(args) -> dict:
     """--set NAME=VALUE pairs, --scenario and the PSO flags as config overrides (SI units)."""
-    overrides = {}
-    for item in args.set:
-        if '=' not in item:
-            raise InputError(f"--set: expected NAME=VALUE (got '{item}')")
-        name, value = item.split('=', 1)
-        overrides[name.strip()] = parse_value(value)
+    overrides = parse_overrides(args.set)
     if getattr(args, 'scenario', None):
         overrides['scenario.kind'] = args.scenario
     for opt, name in (('particles', 'pso.particles'), ('iterations', 'pso.iterations'),

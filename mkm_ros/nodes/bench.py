@@ -19,7 +19,6 @@ diagnosis.json, diagnosis.md with its PNGs, and compare.json (+ compare_*.png, c
 from __future__ import annotations
 
 import argparse
-import contextlib
 import json
 import os
 import shutil
@@ -33,8 +32,7 @@ from pathlib import Path
 import yaml
 
 import mkm_ros
-from mkm_ros.cli.common import overrides_from_args
-from mkm_ros.config import default_config_path, load_settings
+from mkm_ros.config import default_config_path, load_settings, parse_overrides
 from mkm_ros.data.load import load_acd
 from mkm_ros.errors import InputError
 from mkm_ros.fitting.problem import build_problem
@@ -74,7 +72,11 @@ def parse_args(argv=None):
 
 def bench_overrides(args) -> dict:
     """Config overrides from the command line, with the crash-data path made absolute."""
-    out = overrides_from_args(args)
+    out = parse_overrides(args.set)
+    for opt, name in (('particles', 'pso.particles'), ('iterations', 'pso.iterations'),
+                      ('seed', 'pso.seed')):
+        if getattr(args, opt) is not None:
+            out[name] = getattr(args, opt)
     if args.acd:
         out['acd'] = str(Path(args.acd).resolve())
     return out
@@ -212,13 +214,17 @@ def plot_results(out: Path, problem, result: dict, mcap: Path | None) -> list[st
 def compare_recording(out: Path, mcap: Path, config: Path, overrides: dict) -> dict:
     """`mkm compare` of the recording into out/compare.json (its output in compare.log);
     returns that JSON."""
-    from mkm_ros.cli.main import main as mkm
-    argv = ['compare', str(mcap), '--config', str(config), '--json', str(out / 'compare.json')]
+    argv = [sys.executable, '-m', 'mkm_ros', 'compare', str(mcap), '--config', str(config),
+            '--json', str(out / 'compare.json')]
     for name, value in overrides.items():  # JSON is YAML: --set parses it back
         argv += ['--set', f'{name}={json.dumps(value)}']
     log = out / 'compare.log'
-    with open(log, 'w') as fh, contextlib.redirect_stdout(fh), contextlib.redirect_stderr(fh):
-        status = mkm(argv)
+    src = str(Path(mkm_ros.__file__).resolve().parent.parent)
+    env = dict(os.environ, PYTHONPATH=src + (os.pathsep + os.environ['PYTHONPATH']
+                                             if os.environ.get('PYTHONPATH') else ''))
+    with open(log, 'w') as fh:  # a process of its own: a node does not import the cli
+        status = subprocess.run(argv, stdout=fh, stderr=subprocess.STDOUT, env=env,
+                                stdin=subprocess.DEVNULL).returncode
     if status != 0:
         tail = log.read_text(errors='replace').strip().splitlines()[-1:]
         raise InputError(f"mkm compare {mcap.name} failed ({' '.join(tail)}; log {log})")
