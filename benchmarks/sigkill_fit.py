@@ -1,6 +1,7 @@
-"""SIGKILL durability of `mkm fit`: kill it at random moments (N times) and check that every
-output is the complete old file or the complete new one. Prints the figures of the README's
-"Reliability and security" section.
+"""SIGKILL durability of `mkm fit`: the figures of the README's "Reliability and security".
+
+Kills it at random moments (N times) and checks that every output is the complete old file
+or the complete new one.
 
     .venv/bin/python benchmarks/sigkill_fit.py [--kills 200] [--seed 8]
 """

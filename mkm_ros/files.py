@@ -29,7 +29,7 @@ def file_kind(mode: int) -> str:
 
 
 def read_bytes(path, what: str = 'file', limit: int = DATA_LIMIT) -> bytes:
-    """The content of the regular file at path, at most limit bytes (InputError otherwise)."""
+    """Return the content of the regular file at path, at most limit bytes (else InputError)."""
     name = os.fspath(path)
     try:
         fd = os.open(name, os.O_RDONLY | os.O_NONBLOCK | getattr(os, 'O_CLOEXEC', 0))

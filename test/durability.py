@@ -1,6 +1,6 @@
-"""SIGKILL `mkm fit` at random moments and check its outputs: each is absent, the complete old
-file or the complete new one; never partial, never 0 bytes (issue 8).
+"""SIGKILL `mkm fit` at random moments and check its outputs (issue 8).
 
+Each output is the complete old file or the complete new one: never partial, never 0 bytes.
 Used by test_durability.py (a short loop) and benchmarks/sigkill_fit.py (the README figures).
 The checks read the files with json and the PNG chunk layout, not with the package.
 """
@@ -24,7 +24,7 @@ FIT = ['fit', '--particles', '10', '--iterations', '10', '--quiet']
 
 
 def complete_png(data: bytes) -> bool:
-    """A PNG whose chunks all have their declared length and which ends with IEND."""
+    """Tell whether data is a PNG whose chunks have their declared length, ending with IEND."""
     if not data.startswith(b'\x89PNG\r\n\x1a\n'):
         return False
     pos = 8
@@ -37,7 +37,7 @@ def complete_png(data: bytes) -> bool:
 
 
 def complete(path: Path) -> bool:
-    """The output at path holds a whole JSON document or a whole PNG."""
+    """Tell whether the output at path holds a whole JSON document or a whole PNG."""
     data = path.read_bytes()
     if path.suffix == '.json':
         try:
@@ -83,8 +83,11 @@ def _start(folder: Path) -> subprocess.Popen:
 
 
 def _wait_for_writing(folder: Path, proc: subprocess.Popen, limit_s: float, old: set) -> None:
-    """Return once a new temporary output file (not in old) appears in folder (the commit
-    began), or the process ends, or limit_s passes."""
+    """Wait for the commit to begin.
+
+    Returns once a new temporary output file (not in old) appears in folder, or the process
+    ends, or limit_s passes.
+    """
     end = time.perf_counter() + limit_s
     while time.perf_counter() < end and proc.poll() is None:
         if any(e.name.endswith('.tmp') and e.name not in old for e in os.scandir(folder)):
@@ -93,10 +96,11 @@ def _wait_for_writing(folder: Path, proc: subprocess.Popen, limit_s: float, old:
 
 
 def kill_loop(folder: Path, kills: int, seed: int = 8) -> Tally:
-    """Run `mkm fit` once to completion, then `kills` times killed: every other kill at a
-    random moment in [0.4, 1.1] x the complete run's time, the others 0-20 ms after the
-    first temporary output file appears (inside the commit). Inspects the outputs after
-    every kill."""
+    """Run `mkm fit` once to completion, then `kills` times killed; inspect the outputs.
+
+    Every other kill comes at a random moment in [0.4, 1.1] x the complete run's time, the
+    others 0-20 ms after the first temporary output file appears (inside the commit).
+    """
     rng = np.random.default_rng(seed)
     tally = Tally()
     t0 = time.perf_counter()

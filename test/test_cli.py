@@ -61,10 +61,11 @@ def test_fit_json_contract(tmp_path, capsys):
     assert code == 0
     res = json.loads(out.read_text())
     assert set(res) >= {'error', 'parameters', 'pso', 'history', 'metrics', 'wall_time_s'}
-    assert sorted(res['parameters']) == sorted([f'k{i}' for i in range(1, 7)] + [f'c{i}' for i in range(1, 7)])
+    assert sorted(res['parameters']) == sorted([f'{kc}{i}' for kc in 'kc' for i in range(1, 7)])
     assert len(res['history']) == 6 and res['history'][-1] == res['pso_error']
     assert res['error'] <= res['pso_error']  # the polish never loses
-    assert set(res['metrics']['iso18571']) >= {'corridor', 'phase', 'magnitude', 'slope', 'overall'}
+    assert set(res['metrics']['iso18571']) >= {'corridor', 'phase', 'magnitude', 'slope',
+                                               'overall'}
     for name in ('fit_acceleration.png', 'fit_deformation.png', 'fit_convergence.png'):
         assert (tmp_path / name).stat().st_size > 1000
 
@@ -75,11 +76,15 @@ BAD_ACD = {
     'missing column': (lambda p: _acd(p / 'a.csv', header='time_s,deformation_m'), 'accel'),
     'wrong column': (lambda p: _acd(p / 'a.csv', header='t,accel_mps2,deformation_m'), 'time_s'),
     'non-numeric': (lambda p: _acd(p / 'a.csv', rows=['0.0,abc,0.0'] * 60), 'number'),
-    'nan value': (lambda p: _acd(p / 'a.csv', rows=[f'{i * 1e-3},nan,0' for i in range(60)]), 'nan'),
-    'time not increasing': (lambda p: _acd(p / 'a.csv', rows=[f'{(i % 30) * 1e-3},-1,0' for i in range(60)]),
+    'nan value': (lambda p: _acd(p / 'a.csv', rows=[f'{i * 1e-3},nan,0' for i in range(60)]),
+                  'nan'),
+    'time not increasing': (lambda p: _acd(p / 'a.csv',
+                                           rows=[f'{(i % 30) * 1e-3},-1,0' for i in range(60)]),
                             'increasing'),
-    'too few samples': (lambda p: _acd(p / 'a.csv', rows=[f'{i * 1e-3},-1,0' for i in range(20)]), '50'),
-    'wrong sign': (lambda p: _acd(p / 'a.csv', rows=[f'{i * 1e-3},50,0' for i in range(100)]), 'sign'),
+    'too few samples': (lambda p: _acd(p / 'a.csv', rows=[f'{i * 1e-3},-1,0' for i in range(20)]),
+                        '50'),
+    'wrong sign': (lambda p: _acd(p / 'a.csv', rows=[f'{i * 1e-3},50,0' for i in range(100)]),
+                   'sign'),
     'speed missing': (lambda p: _acd(p / 'a.csv', speed=None), 'impact_speed_mps'),
     'speed zero': (lambda p: _acd(p / 'a.csv', speed='0'), 'impact_speed_mps'),
 }
@@ -97,7 +102,8 @@ def test_bad_crash_data_gives_one_line(tmp_path, capsys, case):
 
 BAD_SETTINGS = {
     'zero mass': (['--set', 'model.masses_kg=[900, 0, 50, 180, 40, 45, 5]'], 'model.masses_kg'),
-    'negative mass': (['--set', 'model.masses_kg=[900, -1, 50, 180, 40, 45, 5]'], 'model.masses_kg'),
+    'negative mass': (['--set', 'model.masses_kg=[900, -1, 50, 180, 40, 45, 5]'],
+                      'model.masses_kg'),
     'negative stiffness': (['--set', 'k3=-5'], 'k3'),
     'zero damping': (['--set', 'c2=0'], 'c2'),
     'bounds crossed': (['--set', 'bounds.k_min=[2e6]', '--set', 'bounds.k_max=[1e6]'], 'bound'),
@@ -112,7 +118,8 @@ BAD_SETTINGS = {
 def test_bad_settings_give_one_line(tmp_path, capsys, case):
     extra, words = BAD_SETTINGS[case]
     out = tmp_path / 'out.json'
-    code, err = _run(capsys, ['fit', '--acd', _acd(tmp_path / 'a.csv'), '--json', str(out), '--quiet']
+    code, err = _run(capsys, ['fit', '--acd', _acd(tmp_path / 'a.csv'), '--json', str(out),
+                              '--quiet']
                      + extra)
     assert code != 0
     assert len(err) == 1 and err[0].startswith('mkm: error: ') and words in err[0]
@@ -137,10 +144,13 @@ def test_bad_input_in_a_real_process_has_no_traceback(tmp_path):
 def test_paper_table2_reproduces_the_force_scenario_check(tmp_path, capsys):
     out = tmp_path / 's.json'
     assert main(['simulate', '--config', os.path.join(ROOT, 'config/paper_myvi.yaml'),
-                 '--parameters', 'table2', '--csv', str(tmp_path / 's.csv'), '--json', str(out)]) == 0
+                 '--parameters', 'table2', '--csv', str(tmp_path / 's.csv'), '--json',
+                 str(out)]) == 0
     res = json.loads(out.read_text())
-    assert abs(res['peak_body_accel_mps2'] - 38.5) < 0.1 and abs(res['max_deformation_m'] - 1.57) < 0.01
-    assert main(['simulate', '--parameters', str(tmp_path / 'none.json'), '--csv', str(tmp_path / 'x.csv')]) == 2
+    assert abs(res['peak_body_accel_mps2'] - 38.5) < 0.1
+    assert abs(res['max_deformation_m'] - 1.57) < 0.01
+    assert main(['simulate', '--parameters', str(tmp_path / 'none.json'), '--csv',
+                 str(tmp_path / 'x.csv')]) == 2
     assert 'none.json: file not found' in capsys.readouterr().err
 
 

@@ -107,7 +107,8 @@ def test_failed_task_is_reported_and_retried_once(engine, tmp_path):
     [out] = engine.map(flaky, [task], report=lines.append)
     assert out.ok and out.attempts == 2
     assert out.result['error'] == _in_process(task).error
-    assert len(lines) == 1 and 'worker lost its scratch disk' in lines[0] and 'retrying' in lines[0]
+    assert len(lines) == 1 and 'worker lost its scratch disk' in lines[0]
+    assert 'retrying' in lines[0]
 
     lines.clear()
     outs = engine.map(always_fails, [task, task], report=lines.append)
@@ -131,8 +132,8 @@ def test_campaign_cli_reports_a_bad_file_in_its_row(engine, tmp_path, capsys):
     (tmp_path / 'b_bad.csv').write_text('time_s,accel_g\n0.0,not-a-number\n')
     out = tmp_path / 'summary'
     rc = _cli(campaign_verb, ['--acd', str(tmp_path / '*.csv'), '--config', BARRIER,
-               '--iterations', '3', '--particles', '4', '--out', str(out), '--quiet',
-               '--scheduler', engine.scheduler_address])
+                              '--iterations', '3', '--particles', '4', '--out', str(out),
+                              '--quiet', '--scheduler', engine.scheduler_address])
     assert rc == 1  # one fit failed, the table is still written
     rows = list(csv.DictReader(open(str(out) + '.csv')))
     assert [Path(r['file']).name for r in rows] == ['a_nhtsa.csv', 'b_bad.csv']
@@ -151,8 +152,8 @@ def test_campaign_cli_reports_a_bad_file_in_its_row(engine, tmp_path, capsys):
 
 def test_study_cli_writes_tables_and_plots(engine, tmp_path, capsys):
     rc = _cli(study_verb, ['--config', BARRIER, '--seeds', '2', '--ni', '2,3', '--np', '3,4',
-               '--iw', '0.9,1.2', '--base', '3,4,0.9', '--out', str(tmp_path), '--quiet',
-               '--scheduler', engine.scheduler_address])
+                           '--iw', '0.9,1.2', '--base', '3,4,0.9', '--out', str(tmp_path),
+                           '--quiet', '--scheduler', engine.scheduler_address])
     assert rc == 0
     folder = tmp_path / 'barrier_nhtsa'
     for name in ('study.md', 'sweep_Ni.csv', 'sweep_Np.csv', 'sweep_iw.csv', 'comparisons.csv',
@@ -215,7 +216,8 @@ def test_welch_needs_two_runs_and_handles_identical_errors():
 def test_nested_runs_of_the_ni_sweep_are_compared_paired():
     def stats_of(iters, histories):
         runs = [{'error': h[-1], 'history': h} for h in histories]
-        return SettingStats(Setting(iters, 5, 0.9), [1, 2, 3], np.array([h[-1] for h in histories]),
+        return SettingStats(Setting(iters, 5, 0.9), [1, 2, 3],
+                            np.array([h[-1] for h in histories]),
                             runs, [])
 
     short = stats_of(2, [[9.0, 8.0], [7.0, 7.0], [9.5, 9.0]])
