@@ -173,7 +173,7 @@ def _safe_yaml(text: str, name: str) -> Any:
 
 
 def _parameters_of(name: str, key: str, section: Any) -> dict[str, Any]:
-    """The flat ros__parameters of one node section, type-checked."""
+    """Return the flat ros__parameters of one node section, type-checked."""
     if not isinstance(section, dict) or 'ros__parameters' not in section:
         raise InputError(f"{name}: section '{key}' has no ros__parameters")
     params = section['ros__parameters']
@@ -215,7 +215,7 @@ def read_params_file(path: str | Path, node_name: str | None = None) -> dict[str
 
 
 def default_config_path(name: str = 'barrier_nhtsa.yaml') -> Path:
-    """A config shipped with the package: source tree, colcon install share/, or ament index."""
+    """Find a config shipped with the package: source tree, install share/, ament index."""
     here = Path(__file__).resolve().parent
     candidates = [PACKAGE_CONFIG_DIR / name]
     if len(here.parents) > 3:
@@ -234,7 +234,7 @@ def default_config_path(name: str = 'barrier_nhtsa.yaml') -> Path:
 
 
 def parse_value(text: str) -> Any:
-    """A ``--set NAME=VALUE`` value: YAML scalar or list (``1e5``, ``true``, ``[1, 2]``).
+    """Parse a ``--set NAME=VALUE`` value: YAML scalar or list (``true``, ``[1, 2]``).
 
     Numbers in scientific notation without a dot (``1e5``) are strings to YAML 1.1; the type
     checks of load_settings take them as numbers (as_number).
@@ -327,7 +327,7 @@ def _check(name: str, val: Any, spec: Param) -> Any:
 
 
 def check_kc(name: str, val: Any) -> float:
-    """A stiffness (N/m) or damping (N·s/m) value: finite and > 0."""
+    """Check a stiffness (N/m) or damping (N·s/m) value: finite and > 0."""
     val = as_number(val)
     if isinstance(val, bool) or not isinstance(val, (int, float)) or not math.isfinite(val):
         raise InputError(f'{name}: must be a finite number (got {val!r})')
@@ -368,8 +368,10 @@ def load_settings(path: str | Path | None = None, overrides: dict[str, Any] | No
 
 
 def simulated_window_s(settings: Settings, record_end_s: float, source: str) -> float:
-    """The simulated duration [s] on the scenario.dt_s grid: scenario.duration_s, else the
-    scored window (objective.window_end_s, else the end of the record at record_end_s).
+    """Return the simulated duration [s] on the scenario.dt_s grid.
+
+    That is scenario.duration_s, else the scored window (objective.window_end_s, else the end
+    of the record at record_end_s).
 
     InputError when it is longer than scenario.max_duration_s (default 2 s; a crash pulse
     lasts < 0.3 s, so a longer record is most often time written in ms), naming the options

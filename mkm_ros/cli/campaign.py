@@ -42,8 +42,10 @@ def add_arguments(p) -> None:
 
 
 def run_on_engine(args, label: str, tasks: list, what: str = '') -> list:
-    """Run run_fit_task over tasks on the verb's Dask engine, with a progress bar; the first
-    line says `<n> fits <what> on <workers> Dask worker(s)`."""
+    """Run run_fit_task over tasks on the verb's Dask engine, with a progress bar.
+
+    The first line says `<n> fits <what> on <workers> Dask worker(s)`.
+    """
     with Engine(args.scheduler, args.workers) as engine:
         info(f'{len(tasks)} fits {what}on {engine.n_workers} Dask worker(s)')
         bar = progress_bar(label, len(tasks), args.quiet)

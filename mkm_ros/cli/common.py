@@ -46,7 +46,7 @@ def config_path_from_args(args) -> Path:
 
 
 def settings_from_args(args) -> Settings:
-    """The validated settings of --config, --set and the PSO flags."""
+    """Load and validate the settings of --config, --set and the PSO flags."""
     return load_settings(config_path_from_args(args), overrides_from_args(args))
 
 
@@ -56,20 +56,22 @@ def acd_path_from_args(args, settings: Settings) -> str | None:
 
 
 def acd_from_args(args, settings: Settings) -> AcdData:
-    """The crash data the verb works on."""
+    """Load the crash data the verb works on."""
     return load_acd(acd_path_from_args(args, settings))
 
 
 def outputs_from_args(args, settings: Settings, extra=()) -> Outputs:
-    """An Outputs set protecting the config, every crash-data file and the (label, path)
-    pairs in extra: no output of the verb may replace any of them."""
+    """Start the verb's Outputs, protecting the config, the crash data and extra.
+
+    extra: more (label, path) inputs; no output of the verb may replace any of them.
+    """
     inputs = [('--config', config_path_from_args(args))]
     inputs += [('--acd', f) for f in input_files(acd_path_from_args(args, settings))]
     return Outputs(inputs + list(extra))
 
 
 def problem_from_args(args, settings: Settings | None = None) -> FitProblem:
-    """The fit problem of the verb's config and crash data; notes printed as `mkm:` lines."""
+    """Build the verb's fit problem; its notes are printed as `mkm:` lines."""
     settings = settings or settings_from_args(args)
     problem = build_problem(settings, acd_from_args(args, settings))
     for note in problem.notes:
@@ -78,13 +80,15 @@ def problem_from_args(args, settings: Settings | None = None) -> FitProblem:
 
 
 def progress_bar(label: str, total: int, quiet: bool = False) -> Progress:
-    """A progress bar on stderr (off with --quiet or when stderr is not a terminal)."""
+    """Make a progress bar on stderr (off with --quiet or when stderr is no terminal)."""
     return Progress(label, total, enabled=False if quiet else None)
 
 
 def plot_stem(out: Outputs, args, json_path: Path | None, default: str) -> Path | None:
-    """STEM of the plots: in --plots DIR (claimed as a folder) or beside --json, named after
-    --json (else default); None when neither option is given."""
+    """Return the STEM of the plots, or None when neither --plots nor --json is given.
+
+    In --plots DIR (claimed as a folder) or beside --json, named after --json (else default).
+    """
     if getattr(args, 'plots', None):
         folder = out.claim_folder(args.plots, '--plots')
     elif json_path is not None:

@@ -35,7 +35,7 @@ class Parser(argparse.ArgumentParser):
 
 
 def build_parser(verb: str | None = None) -> argparse.ArgumentParser:
-    """The `mkm` parser; only the chosen verb's module is imported (fast, and isolated)."""
+    """Build the `mkm` parser; only the chosen verb's module is imported (fast, isolated)."""
     parser = Parser(prog='mkm', description='Multiple Kelvin Model crash bench')
     parser.add_argument('--version', action='version', version=f'mkm_ros {__version__}')
     sub = parser.add_subparsers(dest='verb', metavar='VERB')

@@ -104,7 +104,7 @@ def run(args) -> int:
 
 
 def _outputs(plans, folder: Path) -> Outputs:
-    """The study's output files, claimed against every config and crash-data file."""
+    """Claim the study's output files against every config and crash-data file."""
     out = Outputs()
     for plan in plans:
         acd = plan.acd or FitTask(plan.config, None, plan.overrides).settings()['acd'] or None

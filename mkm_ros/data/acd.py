@@ -195,8 +195,11 @@ class AcdData:
 
 
 def _warn_if_truncated(name: str, t: np.ndarray, a: np.ndarray) -> None:
-    """TruncatedRecordWarning when the last TAIL_S of the pulse averages more than
-    TRUNCATED_FRACTION of its peak |a|."""
+    """Warn (TruncatedRecordWarning) when the record looks cut mid-pulse.
+
+    That is when the last TAIL_S of the pulse averages more than TRUNCATED_FRACTION of its
+    peak |a|.
+    """
     peak = float(np.max(np.abs(a)))
     tail = np.abs(a[t >= t[-1] - TAIL_S])
     if tail.size < 3:

@@ -149,7 +149,7 @@ def _number(path: Path, section: str, row: list[str], index: int, what: str) -> 
 
 def _integer(path: Path, section: str, row: list[str], index: int, what: str,
              low: int, high: int) -> int:
-    """A whole number in [low, high] (curve numbers name files: 1e300 or nan must not)."""
+    """Read a whole number in [low, high] (curve numbers name files: 1e300 or nan must not)."""
     value = _number(path, section, row, index, what)
     if not (math.isfinite(value) and value == int(value) and low <= value <= high):
         raise InputError(f'{path}: {section} field {index} ({what}) must be a whole number '

@@ -16,8 +16,11 @@ def bundled_acd_path() -> Path:
 
 
 def load_acd(path=None) -> AcdData:
-    """Load a crash pulse: None -> bundled NHTSA 10146; a .csv -> ACD CSV; a .EV5 file or a
-    folder holding one -> NHTSA EV5 (see mkm_ros.data.ev5.ev5_to_acd)."""
+    """Load a crash pulse.
+
+    None -> bundled NHTSA 10146; a .csv -> ACD CSV; a .EV5 file or a folder holding one ->
+    NHTSA EV5 (see mkm_ros.data.ev5.ev5_to_acd).
+    """
     if path is None:
         return ev5.ev5_to_acd(ev5.read_ev5(bundled_acd_path()))
     path = Path(path)
@@ -32,7 +35,7 @@ def load_acd(path=None) -> AcdData:
 
 
 def input_files(path=None) -> list[Path]:
-    """The files load_acd(path) may read (the outputs of a command must not replace them).
+    """Return the files load_acd(path) may read (a command's outputs must not replace them).
 
     A CSV: itself. An EV5 header (or its folder): the header and every file beside it with
     the header's stem (the channel files `<test>.NNN`). A path that cannot be resolved to

@@ -1,5 +1,6 @@
-"""Run many independent fits on Dask distributed: a LocalCluster sized to the machine, or an
-existing cluster given by its scheduler address.
+"""Run many independent fits on Dask distributed.
+
+On a LocalCluster sized to the machine, or an existing cluster given by its scheduler address.
 
 Tasks are small picklable inputs (e.g. ``study.FitTask``); the function runs on a worker and
 returns a small dict. Results stream back as they finish (``distributed.as_completed``) to a

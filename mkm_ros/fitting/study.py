@@ -1,5 +1,6 @@
-"""The paper's PSO parameter study (appendices A-C: Ni, Np, iw), repeated over seeds, and
-campaigns of independent fits. No ROS, no Dask: tasks are small picklable values that
+"""The paper's PSO parameter study (appendices A-C: Ni, Np, iw) over seeds, and campaigns.
+
+Campaigns are sets of independent fits. No ROS, no Dask: tasks are small picklable values that
 ``run_fit_task`` turns into a fit wherever it runs (``mkm_ros.fitting.engine`` distributes them).
 The significance tests are scipy.stats'; the tables and the report are in
 ``mkm_ros.reporting.study``.
@@ -146,7 +147,7 @@ class StudyPlan:
         return list(dict.fromkeys(s for sw in self.sweeps for s in sw.settings(self.base)))
 
     def problem(self) -> FitProblem:
-        """The study's problem (PSO options aside), to re-simulate the best runs locally."""
+        """Build the study's fit problem, PSO options aside, to re-simulate the best runs."""
         return FitTask(self.config, self.acd, self.overrides).problem()
 
 
@@ -225,8 +226,11 @@ class StudyResult:
 
 
 def collect(plan: StudyPlan, outcomes: Sequence) -> StudyResult:
-    """Group the outcomes (engine.TaskOutcome or anything with .ok/.result/.error, in the order
-    of plan.tasks) by setting. Failed runs are listed, not averaged."""
+    """Group the outcomes by setting; failed runs are listed, not averaged.
+
+    outcomes: engine.TaskOutcome or anything with .ok/.result/.error, in the order of
+    plan.tasks.
+    """
     if len(outcomes) != len(plan.runs):
         raise ValueError(f'{len(outcomes)} outcomes for {len(plan.runs)} runs')
     groups: dict[Setting, dict] = {s: {'seeds': [], 'runs': [], 'failures': []}
@@ -270,8 +274,10 @@ def _exact(a: SettingStats, b: SettingStats, test: str, diff: float, df: float) 
 
 
 def _from_scipy(a: SettingStats, b: SettingStats, test: str, diff: float, res) -> Comparison:
-    """A Comparison from a scipy.stats TtestResult of b against a; the standard error from
-    its 95 % confidence interval (half-width = t_0.975(df) x se)."""
+    """Make a Comparison from a scipy.stats TtestResult of b against a.
+
+    The standard error comes from its 95 % confidence interval (half-width t_0.975(df) x se).
+    """
     ci = res.confidence_interval(0.95)
     se = float((ci.high - ci.low) / (2.0 * stats.t.ppf(0.975, res.df)))
     return Comparison(a.setting, b.setting, test, diff, se, float(res.statistic),
@@ -279,8 +285,10 @@ def _from_scipy(a: SettingStats, b: SettingStats, test: str, diff: float, res) -
 
 
 def welch(a: SettingStats, b: SettingStats) -> Comparison | None:
-    """Welch's two-sided t-test of independent runs (scipy.stats.ttest_ind, equal_var=False);
-    None with fewer than 2 runs on a side."""
+    """Test independent runs with Welch's two-sided t-test (scipy.stats.ttest_ind).
+
+    equal_var=False; None with fewer than 2 runs on a side.
+    """
     if a.n < 2 or b.n < 2:
         return None
     diff = b.mean - a.mean
@@ -290,8 +298,10 @@ def welch(a: SettingStats, b: SettingStats) -> Comparison | None:
 
 
 def paired(a: SettingStats, b: SettingStats) -> Comparison | None:
-    """Two-sided t-test of the per-seed differences b - a (scipy.stats.ttest_rel, same
-    seeds); None with n < 2."""
+    """Test the per-seed differences b - a, two-sided (scipy.stats.ttest_rel).
+
+    Same seeds on both sides; None with n < 2.
+    """
     if a.seeds != b.seeds or a.n < 2:
         return None
     d = b.errors - a.errors
@@ -301,9 +311,12 @@ def paired(a: SettingStats, b: SettingStats) -> Comparison | None:
 
 
 def nested(a: SettingStats, b: SettingStats) -> bool:
-    """True when, for every seed, the shorter run's best-error history is the start of the longer
-    one's: the same swarm run for fewer iterations (the Ni sweep with equal seeds). Such runs
-    are paired, not independent: with one seed more iterations can never do worse."""
+    """Tell whether b's runs continue a's (or a's b's), seed by seed.
+
+    True when, for every seed, the shorter run's best-error history is the start of the
+    longer one's: the same swarm run for fewer iterations (the Ni sweep with equal seeds).
+    Such runs are paired, not independent: with one seed more iterations can never do worse.
+    """
     if a.seeds != b.seeds or not a.n:
         return False
     for ra, rb in zip(a.runs, b.runs):
@@ -319,8 +332,10 @@ def compare(a: SettingStats, b: SettingStats) -> Comparison | None:
 
 
 def reference(result: StudyResult, sweep: Sweep) -> Setting:
-    """The setting the others of a sweep are tested against: the base (the paper's choice)
-    if the sweep holds it, else the sweep's lowest mean error."""
+    """Return the setting the others of a sweep are tested against.
+
+    The base (the paper's choice) if the sweep holds it, else the sweep's lowest mean error.
+    """
     settings = sweep.settings(result.plan.base)
     if result.plan.base in settings:
         return result.plan.base
@@ -345,8 +360,11 @@ CRASH_DATA_SUFFIXES = ('.csv', '.ev5')
 
 
 def expand_acd(patterns: Sequence[str]) -> list[str]:
-    """Crash-data files from globs and folders (.csv and .EV5) and plain paths, sorted within
-    each pattern, no repeats. A plain path is kept even if unreadable: its fit reports why."""
+    """List the crash-data files of globs, folders (.csv and .EV5) and plain paths.
+
+    Sorted within each pattern, no repeats. A plain path is kept even if unreadable: its fit
+    reports why.
+    """
     files = []
     for pattern in patterns:
         p = Path(pattern)

@@ -60,7 +60,7 @@ class _File:
 
 
 def finite_json(value: Any) -> Any:
-    """value with every non-finite float as None and numpy values as plain Python ones."""
+    """Return value with non-finite floats as None and numpy values as plain Python ones."""
     if isinstance(value, dict):
         return {str(k): finite_json(v) for k, v in value.items()}
     if isinstance(value, (list, tuple)):
@@ -78,7 +78,7 @@ def json_text(data: Any) -> str:
 
 
 def figure_png(fig) -> bytes:
-    """A matplotlib figure as PNG bytes; the figure is closed if pyplot manages it."""
+    """Render a matplotlib figure as PNG bytes; closed if pyplot manages it."""
     buf = io.BytesIO()
     fig.savefig(buf, format='png', dpi=PNG_DPI)
     if 'matplotlib.pyplot' in sys.modules:

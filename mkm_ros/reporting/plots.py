@@ -20,8 +20,10 @@ Curve = tuple[str, np.ndarray, np.ndarray, np.ndarray]  # label, t [s], accel [m
 
 def response_figures(t_data, accel_data, deform_data, curves: Sequence[Curve],
                      title: str = '') -> dict[str, Figure]:
-    """{'acceleration': body acceleration [g] (SAE X), 'deformation': crush [m]} figures of
-    each (label, t, accel, deform) curve against the data (deform_data may be None)."""
+    """Draw each (label, t, accel, deform) curve against the data (deform_data may be None).
+
+    Returns {'acceleration': body acceleration [g] (SAE X), 'deformation': crush [m]}.
+    """
     figs = {}
     fig = Figure(figsize=(8, 4.5))
     ax = fig.subplots()
@@ -66,7 +68,7 @@ def convergence_figure(histories: dict[str, np.ndarray], band: dict | None = Non
 
 
 def response_plot_paths(stem) -> list[Path]:
-    """The files response_plots writes for stem: STEM_acceleration.png, STEM_deformation.png."""
+    """Return the files response_plots writes: STEM_acceleration.png, STEM_deformation.png."""
     stem = Path(stem)
     return [stem.with_name(f'{stem.name}_{kind}.png') for kind in ('acceleration', 'deformation')]
 
@@ -84,13 +86,15 @@ def _put(out: Outputs | None, path: Path, fig) -> str:
 
 def response_plots(stem: str | Path, t_data, accel_data, deform_data, curves: Sequence[Curve],
                    title: str = '', out: Outputs | None = None) -> list[str]:
-    """STEM_acceleration.png and STEM_deformation.png (see response_figures); staged in out
-    when given, else written at once. Returns the paths."""
+    """Plot STEM_acceleration.png and STEM_deformation.png (see response_figures).
+
+    Staged in out when given, else written at once. Returns the paths.
+    """
     figs = response_figures(t_data, accel_data, deform_data, curves, title)
     return [_put(out, path, fig) for path, fig in zip(response_plot_paths(stem), figs.values())]
 
 
 def convergence_plot(path, histories: dict[str, np.ndarray], band: dict | None = None,
                      out: Outputs | None = None) -> str:
-    """The convergence figure as PNG at path, staged in out when given, else written at once."""
+    """Plot the convergence as PNG at path, staged in out when given, else at once."""
     return _put(out, Path(path), convergence_figure(histories, band))

@@ -1,5 +1,7 @@
-"""The tables, conclusion and Markdown report of a PSO study (mkm_ros.fitting.study), its
-files (CSV, Markdown, PNG, staged in an output set), and the summary table of a campaign.
+"""Render a PSO study (mkm_ros.fitting.study) and a campaign: tables, conclusion, report.
+
+Also the study's files (CSV, Markdown, PNG, staged in an output set) and the summary table of
+a campaign.
 
 error: RMSE of vehicle-body acceleration, m/s². Parameters in the tables are in kN/m and
 kN·s/m like the paper's; everything else is SI.
@@ -48,8 +50,11 @@ def csv_text(header: Sequence[str], rows: Sequence[Sequence[str]]) -> str:
 
 
 def sweep_table(result: StudyResult, sweep: Sweep) -> tuple[list[str], list[list[str]]]:
-    """Appendix-shaped: one column per value of the sweep; rows are the best run's k (kN/m) and
-    c (kN·s/m), then error statistics over seeds (m/s²), then the paper's single-run error."""
+    """Tabulate one sweep like the paper's appendix: one column per value of the sweep.
+
+    Rows are the best run's k (kN/m) and c (kN·s/m), then error statistics over seeds (m/s²),
+    then the paper's single-run error.
+    """
     settings = sweep.settings(result.plan.base)
     cols = [result.stats[s] for s in settings]
     header = [f'{sweep.name} =', *(_value(v) for v in sweep.values)]
@@ -71,7 +76,7 @@ def sweep_table(result: StudyResult, sweep: Sweep) -> tuple[list[str], list[list
 
 
 def _paper_error(plan: StudyPlan, sweep: Sweep, value) -> float | None:
-    """The paper's single-run error of this cell, only where our setting is the paper's."""
+    """Return the paper's single-run error of this cell, only where our setting is its."""
     if plan.base != PAPER_BASE:
         return None
     return PAPER_ERRORS.get(sweep.name, {}).get(value)
@@ -99,8 +104,11 @@ def comparison_table(result: StudyResult) -> tuple[list[str], list[list[str]]]:
 
 
 def peak_table(result: StudyResult) -> tuple[list[str], list[list[str]]]:
-    """Table 3 style: best run of each setting, model peaks vs ACD and % error; plus the mean
-    % error over seeds, and the paper's MKM row (against its own ACD) for reference."""
+    """Tabulate the peaks, Table 3 style.
+
+    Best run of each setting, model peaks vs ACD and % error; plus the mean % error over
+    seeds, and the paper's MKM row (against its own ACD) for reference.
+    """
     header = ['setting', 'model peak accel [m/s²]', 'ACD peak accel [m/s²]', 'error %',
               'model peak deformation [m]', 'ACD peak deformation [m]', 'error %',
               'mean error % over seeds (accel / deformation)']
@@ -156,7 +164,7 @@ def on_bound_table(result: StudyResult) -> tuple[list[str], list[list[str]]]:
 
 # -- conclusion --------------------------------------------------------------------------------
 def conclusion(result: StudyResult) -> str:
-    """A few paragraphs, every number computed from ``result`` (and the paper's constants)."""
+    """Write a few paragraphs, every number computed from ``result`` (and the paper's)."""
     plan = result.plan
     who = "the paper's choice" if plan.base == PAPER_BASE else 'the base setting'
     out = [f'Rule: two settings differ for real when a two-sided t-test on their errors over '
@@ -240,7 +248,7 @@ def _bound_text(result: StudyResult, name: str, fraction: float) -> str:
 
 
 def report(result: StudyResult) -> str:
-    """The whole study of one scenario as Markdown."""
+    """Render the whole study of one scenario as Markdown."""
     plan = result.plan
     parts = [f'## PSO parameter study: {plan.scenario}\n',
              f'config `{plan.config}`, crash data `{plan.acd or "bundled NHTSA 10146"}`, seeds '
@@ -271,7 +279,7 @@ def report(result: StudyResult) -> str:
 
 
 def study_files(sweeps: Sequence[Sweep]) -> list[str]:
-    """The names write_study stages in a scenario's folder."""
+    """Return the names write_study stages in a scenario's folder."""
     names = ['study.md'] + [f'sweep_{sw.name}.csv' for sw in sweeps]
     names += ['comparisons.csv', 'peaks.csv', 'runs.csv', 'on_bound.csv']
     return names + [f'sweep_{sw.name}_{kind}.png' for sw in sweeps
@@ -279,8 +287,10 @@ def study_files(sweeps: Sequence[Sweep]) -> list[str]:
 
 
 def write_study(result: StudyResult, out_dir, out: Outputs) -> list[Path]:
-    """Stage the Markdown report, CSV tables and PNG plots of one scenario for out_dir in
-    out (the caller commits). Returns the staged paths."""
+    """Stage the Markdown report, CSV tables and PNG plots of one scenario.
+
+    The files go to out_dir through out (the caller commits). Returns the staged paths.
+    """
     folder = Path(out_dir)
     files = []
 
@@ -324,8 +334,11 @@ def write_study(result: StudyResult, out_dir, out: Outputs) -> list[Path]:
 
 def campaign_table(keys: Sequence[tuple[str, Any]],
                    outcomes: Sequence) -> tuple[list[str], list[list[str]]]:
-    """One row per fit: file, seed, status (ok or the error message), error (m/s²),
-    deformation RMSE (m), ISO/TS 18571 rating, peak % errors, parameters (SI), on-bound names."""
+    """Tabulate a campaign, one row per fit.
+
+    Columns: file, seed, status (ok or the error message), error (m/s²), deformation RMSE (m),
+    ISO/TS 18571 rating, peak % errors, parameters (SI), on-bound names.
+    """
     names = next((list(o.result['parameters']) for o in outcomes if o.ok), [])
     header = ['file', 'seed', 'status', 'error_mps2', 'deformation_rmse_m', 'iso18571',
               'iso_grade', 'peak_accel_error_pct', 'peak_deformation_error_pct',

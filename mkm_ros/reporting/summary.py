@@ -1,10 +1,13 @@
-"""Text summaries of a fit and of its metrics: the same lines for `mkm fit`, `mkm compare` and
-the optimizer node. Units are SI (error and RMSEs in m/s², stiffness N/m, damping N·s/m)."""
+"""Text summaries of a fit and of its metrics.
+
+The same lines for `mkm fit`, `mkm compare` and the optimizer node. Units are SI (error and
+RMSEs in m/s², stiffness N/m, damping N·s/m).
+"""
 from __future__ import annotations
 
 
 def metrics_lines(m: dict) -> list[str]:
-    """The metrics block of response_metrics(): RMSEs, ISO/TS 18571 rating, pulse table."""
+    """Summarise response_metrics(): RMSEs, ISO/TS 18571 rating, pulse table."""
     body = m.get('body_accel_rmse_mps2', m['error'])
     if abs(body - m['error']) <= 1e-12 * max(abs(body), 1.0):
         lines = [f"error (RMSE body acceleration): {m['error']:.3f} m/s²"]
@@ -52,7 +55,7 @@ def parameter_lines(parameters: dict, on_bound=()) -> list[str]:
 
 
 def fit_summary_lines(problem, result) -> list[str]:
-    """The PSO budget and time, the best parameters and the metrics of a FitResult."""
+    """Summarise a FitResult: the PSO budget and time, the parameters and the metrics."""
     lines = [f'PSO: {problem.pso.particles} particles x {problem.pso.iterations} iterations, '
              f'seed {problem.pso.seed}: error {result.pso_error:.3f} m/s²']
     pol = getattr(result, 'polish', None)
