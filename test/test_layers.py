@@ -36,8 +36,12 @@ def module_name(path: Path) -> str:
     return '.'.join(parts)
 
 
-def imports_of(path: Path) -> set[str]:
-    """Absolute names of every module path imports (relative imports resolved)."""
+def imports_of(path: Path, modules=()) -> set[str]:
+    """Return the absolute names of every module path imports (relative imports resolved).
+
+    `from pkg import a, b` counts as importing pkg.a and pkg.b when those are in modules, and
+    as importing pkg only when some name is not a module (pkg's own content).
+    """
     tree = ast.parse(path.read_text(), str(path))
     name = module_name(path)
     package = name if path.name == '__init__.py' else name.rpartition('.')[0]
@@ -50,15 +54,20 @@ def imports_of(path: Path) -> set[str]:
             if node.level:
                 up = package.split('.')[:len(package.split('.')) - node.level + 1]
                 base = '.'.join(up + ([base] if base else []))
-            found.add(base)
-            found |= {f'{base}.{alias.name}' for alias in node.names}  # `from pkg import mod`
+            names = {f'{base}.{alias.name}' for alias in node.names}
+            found |= names
+            if not names <= set(modules):
+                found.add(base)
     return found
 
 
 def graph() -> dict[str, set[str]]:
-    """module -> the mkm_ros modules it imports (only names that are modules of the package)."""
+    """Map each module to the mkm_ros modules it imports.
+
+    `from pkg import mod` counts as an import of pkg.mod, not of pkg (imports_of).
+    """
     files = {module_name(p): p for p in PACKAGE.rglob('*.py')}
-    return {mod: {m for m in imports_of(path) if m in files and m != mod}
+    return {mod: {m for m in imports_of(path, files) if m in files and m != mod}
             for mod, path in files.items()}
 
 

@@ -7,7 +7,6 @@ acceleration is negative while it decelerates. Displacements are from each mass'
 """
 from __future__ import annotations
 
-import io
 import json
 
 import numpy as np
@@ -71,22 +70,11 @@ def run(args) -> int:
     sim = problem.simulate(x)
     if not sim.stable[0]:
         raise InputError('parameters: the simulation is unstable for these k and c')
-    n = problem.chain.n_masses
-    cols = ['t_s']
-    data = [sim.t_s]
-    for i in range(n):
-        cols += [f'x{i + 1}_m', f'v{i + 1}_mps', f'a{i + 1}_mps2']
-        data += [sim.x[0, :, i], sim.v[0, :, i], sim.a[0, :, i]]
-    cols.append('deformation_m')
-    data.append(sim.deformation_m[0])
-    buf = io.StringIO()
-    buf.write('# mkm simulate: ' + ', '.join(f'{k}={v:.6g}'
-                                             for k, v in problem.parameters(x).items()) + '\n')
-    buf.write(f'# scenario: {problem.scenario.kind}, masses_kg: '
-              + ' '.join(f'{m:.6g}' for m in problem.chain.masses_kg) + '\n')
-    buf.write(','.join(cols) + '\n')
-    np.savetxt(buf, np.column_stack(data), delimiter=',', fmt='%.9g')
-    out.add_text(csv_path, buf.getvalue())
+    comments = ['mkm simulate: ' + ', '.join(f'{k}={v:.6g}'
+                                             for k, v in problem.parameters(x).items()),
+                f'scenario: {problem.scenario.kind}, masses_kg: '
+                + ' '.join(f'{m:.6g}' for m in problem.chain.masses_kg)]
+    out.add_text(csv_path, sim.csv_text(0, comments))
     peak = float(np.abs(sim.body_accel_mps2[0]).max())
     if json_path is not None:
         out.add_json(json_path, {'parameters': problem.parameters(x),
