@@ -21,6 +21,21 @@ if [ "$(cat "$stamp" 2>/dev/null)" != "$want" ]; then
   .venv/bin/python -m pip install --disable-pip-version-check -q -r requirements.txt
   echo "$want" > "$stamp"
 fi
+# The ros2 command line (ros2 run/launch/param/topic ...): pure-Python wheels built from the
+# upstream sources, shipped beside the repository (no PyPI wheels exist); optional.
+wheels="$root/../shared/wheels/ros2cli"
+if compgen -G "$wheels/*.whl" >/dev/null; then
+  stamp=.venv/.ros2cli.sha256
+  want="$(cat requirements-ros2cli.txt "$wheels"/*.whl | sha256sum | cut -d' ' -f1)"
+  if [ "$(cat "$stamp" 2>/dev/null)" != "$want" ]; then
+    echo "setup: installing the ros2 CLI wheels ($wheels)" >&2
+    .venv/bin/python -m pip install --disable-pip-version-check -q -r requirements-ros2cli.txt
+    .venv/bin/python -m pip install --disable-pip-version-check -q --no-deps "$wheels"/*.whl
+    echo "$want" > "$stamp"
+  fi
+else
+  echo "setup: no ros2 CLI wheels in $wheels; tests that need the ros2 command skip" >&2
+fi
 export AMENT_PREFIX_PATH="$root/.venv${AMENT_PREFIX_PATH:+:$AMENT_PREFIX_PATH}"
 mkdir -p log
 echo "setup: colcon build" >&2
