@@ -1,15 +1,21 @@
 """The whole bench in one command: simulator(s), logger and optimizer as separate processes.
 
     bench [--config CFG] [--acd FILE] [--simulators N] [--out DIR] [--domain-id ID]
+          [--namespace NS] [--bench-id ID] [--mode swarm|particle]
           [--particles N] [--iterations N] [--seed N] [--set NAME=VALUE] [--real-time-factor R]
           [--stream-priority P] [--timeout S] [--diagnose]
 
-Checks the config and crash data first (one error line, exit 1), starts the logger and N
-simulators, waits until they are in the ROS graph, runs the optimizer (the fit, then the final
-1 kHz run of the best parameters), stops the others with SIGINT to their process groups, and
-leaves in one folder (default results/<time>/): the MCAP recording, result.json (as
-`mkm fit --json`), PNG plots of the final run against the crash data and of the convergence,
-the parameter files used, and one log per node.
+Checks the config and crash data first (one error line, exit 1), starts the graph of
+mkm_ros.nodes.graph.bench_graph (the launch file's) as processes: the logger and N simulators,
+waits until they are in the ROS graph, runs the optimizer (the fit, then the final 1 kHz run of
+the best parameters), stops the others with SIGINT to their process groups, and leaves in one
+folder (default results/<time>/): the MCAP recording, result.json (as `mkm fit --json`), PNG
+plots of the final run against the crash data and of the convergence, the parameter files used
+(params.yaml, overrides.yaml, nodes.yaml), and one log per node.
+
+Isolation by default: unless ROS_DOMAIN_ID is set (or --domain-id given) the bench runs on a
+domain of its own (50 + pid % 50), and discovery stays on this machine unless
+ROS_AUTOMATIC_DISCOVERY_RANGE is set.
 
 --diagnose: the optimizer also diagnoses the fit (as `mkm diagnose`, same PSO budget) and
 streams a 'baseline' and an 'extended' run of the outcome; the folder then holds
@@ -36,6 +42,8 @@ from mkm_ros.config import default_config_path, load_settings, parse_overrides
 from mkm_ros.data.load import load_acd
 from mkm_ros.errors import InputError
 from mkm_ros.fitting.problem import build_problem
+from mkm_ros.nodes.graph import bench_graph, fqn, new_bench_id, node_params_yaml
+from mkm_ros.nodes.interface import check_bench_id
 
 START_TIMEOUT_S = 60.0  # nodes must be in the graph by then (Python + rclpy start-up included)
 STOP_TIMEOUT_S = 15.0   # after SIGINT; then SIGKILL
@@ -51,7 +59,14 @@ def parse_args(argv=None):
                    'sharing the evaluations (default 1)')
     p.add_argument('--out', metavar='DIR', help='results folder (default results/<time>/)')
     p.add_argument('--domain-id', type=int, metavar='ID', help='ROS_DOMAIN_ID of the bench '
-                   '(default: the environment, else 0)')
+                   '(default: the environment, else a domain of its own, 50 + pid %% 50)')
+    p.add_argument('--namespace', default='', metavar='NS', help='ROS namespace of every node '
+                   'of the bench (default none)')
+    p.add_argument('--bench-id', default='', metavar='ID', help='id shared by the nodes of the '
+                   'bench (default bench_<time>_<hex>)')
+    p.add_argument('--mode', choices=('swarm', 'particle'), default='swarm',
+                   help='swarm: one batch call per simulator and iteration (default); '
+                        'particle: one set and evaluate per candidate')
     p.add_argument('--particles', type=int, help='PSO swarm size Np')
     p.add_argument('--iterations', type=int, help='PSO iterations Ni')
     p.add_argument('--seed', type=int, help='PSO random seed')
@@ -155,7 +170,8 @@ def with_signal(pid: int, sig) -> None:
 
 
 def wait_for_graph(sim_names: list[str], procs: list[Proc], domain_id: int, timeout_s: float):
-    """Block until every simulator serves EVALUATE and the logger subscribes to mass states."""
+    """Block until every simulator (full names) serves EVALUATE and a logger subscribes to the
+    first one's mass states."""
     import rclpy
     from rclpy.context import Context
 
@@ -163,7 +179,7 @@ def wait_for_graph(sim_names: list[str], procs: list[Proc], domain_id: int, time
     rclpy.init(context=ctx, domain_id=domain_id)
     try:
         node = rclpy.create_node('bench', context=ctx)
-        want_srv = {f'/{n}/evaluate' for n in sim_names}
+        want_srv = {f'{n}/evaluate' for n in sim_names}
         end = time.monotonic() + timeout_s
         while True:
             dead = [p for p in procs if not p.alive()]
@@ -172,7 +188,7 @@ def wait_for_graph(sim_names: list[str], procs: list[Proc], domain_id: int, time
                 raise InputError(f'{p.name} exited with status {p.popen.returncode} at start-up '
                                  f'(log {p.log}):\n{p.tail()}')
             services = {n for n, _ in node.get_service_names_and_types()}
-            logger_ready = node.count_subscribers(f'/{sim_names[0]}/mass_states') > 0
+            logger_ready = node.count_subscribers(f'{sim_names[0]}/mass_states') > 0
             if want_srv <= services and logger_ready:
                 time.sleep(0.5)  # the nodes see each other about when the bench sees them
                 return
@@ -185,7 +201,8 @@ def wait_for_graph(sim_names: list[str], procs: list[Proc], domain_id: int, time
         rclpy.try_shutdown(context=ctx)
 
 
-def plot_results(out: Path, problem, result: dict, mcap: Path | None) -> list[str]:
+def plot_results(out: Path, problem, result: dict, mcap: Path | None,
+                 simulator: str = '/simulator') -> list[str]:
     """Final run from the recording (else the core) against the ACD, and the convergence."""
     import numpy as np
 
@@ -194,7 +211,7 @@ def plot_results(out: Path, problem, result: dict, mcap: Path | None) -> list[st
     if mcap is not None:
         from mkm_ros.logging.runs import read_runs
         from mkm_ros.model.simulate import crush_m
-        final = [r for r in read_runs(mcap, 'simulator') if r.kind == 'final']
+        final = [r for r in read_runs(mcap, simulator.strip('/')) if r.kind == 'final']
         if final:
             r = final[-1]
             curves.append(('MKM fit (final run, MCAP)', r.t_s, r.a[:, 0],
@@ -252,7 +269,24 @@ def print_diagnosis(out: Path, compared: dict) -> None:
     print(f"  compare: {out / 'compare.json'}")
 
 
-def run(args) -> int:
+def bench_env(domain_id: int | None) -> dict:
+    """The nodes' environment: the chosen domain (--domain-id, else ROS_DOMAIN_ID, else one of
+    the bench's own), discovery on this machine unless the user chose a range."""
+    env = dict(os.environ)
+    if domain_id is None:
+        domain_id = int(env.get('ROS_DOMAIN_ID') or 50 + os.getpid() % 50)
+    env['ROS_DOMAIN_ID'] = str(domain_id)
+    env.setdefault('ROS_AUTOMATIC_DISCOVERY_RANGE', 'LOCALHOST')
+    env.pop('ROS_LOCALHOST_ONLY', None)  # deprecated, conflicts with the range
+    src = str(Path(mkm_ros.__file__).resolve().parent.parent)
+    env['PYTHONPATH'] = src + (os.pathsep + env['PYTHONPATH'] if env.get('PYTHONPATH') else '')
+    env['PYTHONUNBUFFERED'] = '1'
+    return env
+
+
+def prepare(args):
+    """Check everything the nodes would refuse (one error line here, not in four processes);
+    (config path, overrides, problem, results folder)."""
     config = Path(args.config) if args.config else default_config_path()
     overrides = bench_overrides(args)
     if args.simulators < 1:
@@ -261,49 +295,53 @@ def run(args) -> int:
         raise InputError(f'--stream-priority: must be 0..99 (got {args.stream_priority})')
     if args.real_time_factor < 0:
         raise InputError(f'--real-time-factor: must be >= 0 (got {args.real_time_factor})')
-    settings = load_settings(config, overrides)  # fail here, not in four processes
+    check_bench_id(args.bench_id)
+    settings = load_settings(config, overrides)
     problem = build_problem(settings, load_acd(settings['acd'] or None))
     out = Path(args.out) if args.out else Path('results') / time.strftime('%Y%m%d_%H%M%S')
     try:
         out.mkdir(parents=True, exist_ok=True)
     except OSError as exc:
         raise InputError(f'--out {out}: cannot create ({exc.strerror})') from None
-    out = out.resolve()
+    return config, overrides, problem, out.resolve()
+
+
+def run_graph(args, config: Path, overrides: dict, out: Path) -> str:
+    """Start the bench's graph, wait for the optimizer, stop the rest; the first simulator's
+    full name. Writes the params files into out."""
     shutil.copyfile(config, out / 'params.yaml')
     param_files = ['--params-file', str(out / 'params.yaml')]
     if overrides:
         (out / 'overrides.yaml').write_text(params_yaml(overrides))
         param_files += ['--params-file', str(out / 'overrides.yaml')]
+    namespace = args.namespace.strip('/')
+    bench_id = args.bench_id or new_bench_id()
+    specs = bench_graph(
+        bench_id=bench_id, simulators=args.simulators, namespace=namespace,
+        output_dir=str(out), result_json=str(out / 'result.json'),
+        final_real_time_factor=args.real_time_factor, stream_priority=args.stream_priority,
+        mode=args.mode, diagnose=args.diagnose, diagnosis_json=str(out / 'diagnosis.json'),
+        diagnosis_report=str(out))
+    (out / 'nodes.yaml').write_text(node_params_yaml(specs, namespace))
+    env = bench_env(args.domain_id)
+    print(f"bench {bench_id}: {args.simulators} simulator(s), ROS_DOMAIN_ID "
+          f"{env['ROS_DOMAIN_ID']}, results in {out}")
 
-    env = dict(os.environ)
-    domain = args.domain_id if args.domain_id is not None else int(env.get('ROS_DOMAIN_ID') or 0)
-    env['ROS_DOMAIN_ID'] = str(domain)
-    src = str(Path(mkm_ros.__file__).resolve().parent.parent)
-    env['PYTHONPATH'] = src + (os.pathsep + env['PYTHONPATH'] if env.get('PYTHONPATH') else '')
-    env['PYTHONUNBUFFERED'] = '1'
-    names = ['simulator'] + [f'simulator_{i}' for i in range(2, args.simulators + 1)]
-    print(f'bench: {args.simulators} simulator(s), ROS_DOMAIN_ID {domain}, results in {out}')
+    def command(spec):
+        ns = ['-r', f'__ns:=/{namespace}'] if namespace else []
+        return node_command(spec.executable) + [
+            '--ros-args', '-r', f'__node:={spec.name}', *ns,
+            *(param_files if spec.shared else []), '--params-file', str(out / 'nodes.yaml')]
 
+    *others, last = specs
+    sims = [fqn(namespace, s.name) for s in others if s.executable == 'simulator']
     procs: list[Proc] = []
+    status = None
     try:
-        procs.append(Proc('logger', node_command('logger') + [
-            '--ros-args', '-p', f'output_dir:={out}', '-p', 'simulator_ns:=simulator',
-            '-p', 'file_prefix:=bench_'], env, out / 'logger.log'))
-        for i, name in enumerate(names):
-            procs.append(Proc(name, node_command('simulator') + [
-                '--ros-args', *param_files, '-r', f'__node:={name}',
-                '-p', f'publish_clock:={str(i == 0).lower()}',
-                '-p', f'stream_priority:={args.stream_priority}'], env, out / f'{name}.log'))
-        wait_for_graph(names, procs, domain, START_TIMEOUT_S)
-        sims = '[' + ', '.join(f"'{n}'" for n in names) + ']'
-        diagnose = (['-p', 'diagnose:=true', '-p', f'diagnosis_json:={out / "diagnosis.json"}',
-                     '-p', f'diagnosis_report:={out}'] if args.diagnose else [])
-        opt = Proc('optimizer', node_command('optimizer') + [
-            '--ros-args', *param_files, '-p', f'simulators:={sims}',
-            '-p', f'result_json:={out / "result.json"}',
-            '-p', f'final_real_time_factor:={float(args.real_time_factor)}',
-            '-p', 'progress_wait_s:=10.0', *diagnose],
-            env, out / 'optimizer.log', echo=True)
+        for spec in others:
+            procs.append(Proc(spec.name, command(spec), env, out / f'{spec.name}.log'))
+        wait_for_graph(sims, procs, int(env['ROS_DOMAIN_ID']), START_TIMEOUT_S)
+        opt = Proc(last.name, command(last), env, out / 'optimizer.log', echo=True)
         procs.append(opt)
         try:
             status = opt.popen.wait(args.timeout)
@@ -321,20 +359,28 @@ def run(args) -> int:
                       file=sys.stderr)
     if status != 0:
         raise InputError(f'optimizer failed with status {status} (log {out / "optimizer.log"})')
+    return sims[0]
+
+
+def run(args) -> int:
+    config, overrides, problem, out = prepare(args)
+    simulator = run_graph(args, config, overrides, out)
     result = json.loads((out / 'result.json').read_text())
     mcaps = sorted(out.glob('*.mcap'), key=lambda f: f.stat().st_mtime)
     mcap = mcaps[-1] if mcaps else None
-    plots = plot_results(out, problem, result, mcap)
+    plots = plot_results(out, problem, result, mcap, simulator)
     compared = None
     if args.diagnose:
         if mcap is None:
-            raise InputError(f'--diagnose: no MCAP recording to compare (log {out / "logger.log"})')
+            raise InputError(f'--diagnose: no MCAP recording to compare (log '
+                             f'{out / "logger.log"})')
         compared = compare_recording(out, mcap, config, overrides)
     print('\nbench summary')
     print(f"  error (RMSE body acceleration): {result['error']:.4f} m/s²  "
           f"[{result['pso']['particles']} x {result['pso']['iterations']}, "
           f"fit {result['wall_time_s']:.2f} s, "
-          f"{result['ros']['time_per_evaluation_s'] * 1e3:.2f} ms/evaluation]")
+          f"{result['ros']['time_per_evaluation_s'] * 1e3:.3f} ms/evaluation, "
+          f"{result['ros']['mode']} mode]")
     print('  parameters: ' + ', '.join(f'{n}={v:.5g}' for n, v in result['parameters'].items()))
     print(f'  MCAP:    {mcap if mcap else "none (see logger.log)"}')
     print(f"  result:  {out / 'result.json'}")
