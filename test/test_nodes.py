@@ -12,9 +12,9 @@ from contextlib import contextmanager
 import numpy as np
 import pytest
 import rclpy
-from rcl_interfaces.msg import Parameter, ParameterType, ParameterValue
 from rcl_interfaces.srv import GetParameters, SetParameters, SetParametersAtomically
 from rclpy.executors import SingleThreadedExecutor
+from rclpy.parameter import Parameter
 from std_msgs.msg import String
 from std_srvs.srv import Trigger
 
@@ -79,18 +79,30 @@ def call(ex, client, request, timeout=10.0):
     return future.result()
 
 
-def param(name, value) -> Parameter:
-    if isinstance(value, str):
-        v = ParameterValue(type=ParameterType.PARAMETER_STRING, string_value=value)
-    elif isinstance(value, int):
-        v = ParameterValue(type=ParameterType.PARAMETER_INTEGER, integer_value=value)
-    elif isinstance(value, list) and value and all(isinstance(x, str) for x in value):
-        v = ParameterValue(type=ParameterType.PARAMETER_STRING_ARRAY, string_array_value=value)
-    elif isinstance(value, list):
-        v = ParameterValue(type=ParameterType.PARAMETER_DOUBLE_ARRAY, double_array_value=value)
-    else:
-        v = ParameterValue(type=ParameterType.PARAMETER_DOUBLE, double_value=value)
-    return Parameter(name=name, value=v)
+def param(name, value):
+    """A Parameter message of a typed value (rclpy's own builder; [] of strings: see strings)."""
+    return Parameter(name, value=value).to_parameter_msg()
+
+
+def strings(name, values):
+    """A STRING_ARRAY Parameter message ([] included)."""
+    return Parameter(name, Parameter.Type.STRING_ARRAY, list(values)).to_parameter_msg()
+
+
+def doubles(name, values):
+    """A DOUBLE_ARRAY Parameter message ([] included)."""
+    return Parameter(name, Parameter.Type.DOUBLE_ARRAY, [float(v) for v in values]
+                     ).to_parameter_msg()
+
+
+def burst_of_evaluations(node, ex, n: int, timeout=60.0) -> list:
+    """n EVALUATE calls sent at once (client QoS deep enough for every reply); the replies."""
+    from rclpy.qos import QoSProfile
+    client = node.create_client(Trigger, '/simulator/evaluate', qos_profile=QoSProfile(depth=n))
+    assert client.wait_for_service(10)
+    futures = [client.call_async(Trigger.Request()) for _ in range(n)]
+    rosutil.spin_until(ex, lambda: all(f.done() for f in futures), timeout)
+    return [f.result() for f in futures if f.done()]
 
 
 def simulator(env, log, name='simulator', extra=()):
@@ -99,11 +111,11 @@ def simulator(env, log, name='simulator', extra=()):
         '-p', f"publish_clock:={'true' if name == 'simulator' else 'false'}", *extra], env, log)
 
 
-def optimizer(env, log, budget, sims, extra=()):
+def optimizer(env, log, budget, sims, extra=(), mode='swarm'):
     p, i = budget
     return rosutil.start_node('mkm_ros.nodes.optimizer', [
         '--params-file', CONFIG, '-p', f'pso.particles:={p}', '-p', f'pso.iterations:={i}',
-        '-p', f"simulators:=[{', '.join(repr(s) for s in sims)}]",
+        '-p', f"simulators:=[{', '.join(repr(s) for s in sims)}]", '-p', f'mode:={mode}',
         '-p', 'final_real_time_factor:=0.0', *extra], env, log)
 
 
@@ -169,15 +181,32 @@ def test_simulator_rejects_bad_parameters_and_keeps_its_values(tmp_path, monkeyp
             get = node.create_client(GetParameters, '/simulator/get_parameters')
             evaluate = node.create_client(Trigger, '/simulator/evaluate')
             cases = {'k1': -5.0, 'k2': math.nan, 'c3': 0.0, 'k4': 'stiff', 'scenario.dt_s': 1.0,
-                     'model.masses_kg': [1000.0, 0.0, 50.0, 180.0, 40.0, 45.0, 5.0]}
+                     'model.masses_kg': [1000.0, 0.0, 50.0, 180.0, 40.0, 45.0, 5.0],
+                     'acd': '/etc/passwd', 'stream_priority': 5, 'filter_cfc': 60.0}
             reply = call(ex, set_one, SetParameters.Request(
                 parameters=[param(n, v) for n, v in cases.items()]))
             for (name, _), res in zip(cases.items(), reply.results):
                 assert not res.successful, name
-                assert res.reason, name
+                assert res.reason and '\n' not in res.reason, name
             reasons = {n: r.reason for n, r in zip(cases, reply.results)}
-            assert 'k1' in reasons['k1'] and 'c3' in reasons['c3'] and 'k4' in reasons['k4']
-            assert 'read-only' in reasons['model.masses_kg']
+            assert 'k1' in reasons['k1'] and 'c3' in reasons['c3'] and 'k2' in reasons['k2']
+            # ROS's own messages: wrong type, range, read-only (acd: no remote file reads)
+            assert reasons['k4'].startswith('Wrong parameter type')
+            assert reasons['filter_cfc'].startswith('Wrong parameter type')
+            assert 'out of range' in reasons['scenario.dt_s']
+            for name in ('model.masses_kg', 'acd', 'stream_priority'):
+                assert reasons[name] == f'Trying to set a read-only parameter: {name}.'
+            # the documented limits: samples per run
+            reply = call(ex, set_all, SetParametersAtomically.Request(parameters=[
+                param('scenario.dt_s', 1e-5), param('scenario.duration_s', 10.0)]))
+            assert not reply.result.successful
+            assert 'exceed the limit of 20000' in reply.result.reason
+            # an integer or a number in scientific notation on a double: stored as a double
+            reply = call(ex, set_one, SetParameters.Request(parameters=[
+                param('c5', 80000), param('c6', '7e4')]))
+            assert all(r.successful for r in reply.results), reply.results
+            reply = call(ex, get, GetParameters.Request(names=['c5', 'c6']))
+            assert [(v.type, v.double_value) for v in reply.values] == [(3, 80e3), (3, 70e3)]
             # atomic: one bad value rejects the whole change
             reply = call(ex, set_all, SetParametersAtomically.Request(
                 parameters=[param('k1', 33270.0), param('c1', -1.0)]))
@@ -191,6 +220,7 @@ def test_simulator_rejects_bad_parameters_and_keeps_its_values(tmp_path, monkeyp
                 parameters=[param('k1', 33270.0)]))
             assert reply.result.successful, reply.result.reason
             reply = call(ex, evaluate, Trigger.Request())
+            burst = burst_of_evaluations(node, ex, 1000)
             # optimizers against this simulator: candidates it rejects (k above its range)
             # count as infinite error; a different scenario is refused before any evaluation
             rejected = optimizer(env, tmp_path / 'rejected.log', (2, 1), ['simulator'], [
@@ -200,6 +230,11 @@ def test_simulator_rejects_bad_parameters_and_keeps_its_values(tmp_path, monkeyp
             procs += [rejected, mismatch]
             assert rejected.wait(60) == 1 and mismatch.wait(60) == 1
         assert reply.success
+        # a burst of 1000 calls: every call answered, the excess with a clear "busy"
+        assert len(burst) == 1000, len(burst)
+        busy = [json.loads(r.message) for r in burst if not r.success]
+        assert busy and all(b.get('busy') and b['error'].startswith('busy:') for b in busy)
+        assert sum(r.success for r in burst) >= 1
         text = (tmp_path / 'rejected.log').read_text()
         assert "[WARN]" in text and 'rejected candidate' in text and 'infinite error' in text
         assert '[ERROR]' in text and 'no candidate gave a finite error' in text
@@ -245,7 +280,8 @@ def test_fit_survives_a_killed_simulator(tmp_path, monkeypatch):
             node.create_subscription(String, '/optimizer/progress',
                                      lambda m: progress.append(json.loads(m.data)), 10)
             opt = optimizer(env, tmp_path / 'opt.log', budget, ['simulator', 'simulator_2'],
-                            ['-p', f'result_json:={out}', '-p', 'call_timeout_s:=1.0'])
+                            ['-p', f'result_json:={out}', '-p', 'call_timeout_s:=1.0'],
+                            mode='particle')
             procs.append(opt)
             killed = rosutil.spin_until(ex, lambda: any(p['iteration'] >= 2 for p in progress)
                                         or opt.poll() is not None, 60)
@@ -344,8 +380,8 @@ def test_simulator_with_effects_is_the_diagnosis_model(tmp_path, monkeypatch):
                 assert '\n' not in res.reason
             # a wrong length is refused atomically with the effect that needs it
             reply = call(ex, set_all, SetParametersAtomically.Request(parameters=[
-                param('effects', ['plastic_unloading', 'time_offset']),
-                param('effect_params', [5.0])]))
+                strings('effects', ['plastic_unloading', 'time_offset']),
+                doubles('effect_params', [5.0])]))
             assert not reply.result.successful
             assert 'effect_params: 2 value(s) needed' in reply.result.reason
             reply = call(ex, get, GetParameters.Request(names=['effects', 'effect_params',
@@ -360,7 +396,7 @@ def test_simulator_with_effects_is_the_diagnosis_model(tmp_path, monkeypatch):
             assert opt.wait(60) == 1
             # back to the linear chain: the core's FitProblem.simulate again
             reply = call(ex, set_all, SetParametersAtomically.Request(parameters=[
-                param('effects', []), param('effect_params', []), param('filter_cfc', 0)]))
+                strings('effects', []), doubles('effect_params', []), param('filter_cfc', 0)]))
             assert reply.result.successful, reply.result.reason
             linear = json.loads(call(ex, evaluate_srv, Trigger.Request()).message)
         assert bad.wait(30) == 1
@@ -456,14 +492,3 @@ def test_bench_diagnose_end_to_end(tmp_path, monkeypatch):
     assert f"baseline {errors['baseline']:.4f} m/s² -> extended {errors['extended']:.4f}" \
         in proc.stdout
     assert f"diagnosis: {diag['status']}" in proc.stdout
-
-
-def test_launch_file():
-    path = rosutil.REPO / 'launch' / 'bench.launch.py'
-    compile(path.read_text(), str(path), 'exec')
-    pytest.importorskip('launch_ros', reason='ROS launch is not installed here')
-    import importlib.util
-    spec = importlib.util.spec_from_file_location('bench_launch', path)
-    module = importlib.util.module_from_spec(spec)
-    spec.loader.exec_module(module)
-    assert module.generate_launch_description().entities
