@@ -92,3 +92,13 @@ def wait_for_text(path: Path, text: str, proc: subprocess.Popen, timeout: float)
             return text in path.read_text(errors='replace')
         time.sleep(0.05)
     return False
+
+
+def start_command(cmd: list[str], env: dict, log_path: Path) -> subprocess.Popen:
+    """Start a command (e.g. ``ros2 run ...``) in its own process group, output to log_path."""
+    log = open(log_path, 'wb')
+    try:
+        return subprocess.Popen(cmd, env=env, cwd=REPO, stdout=log, stderr=subprocess.STDOUT,
+                                stdin=subprocess.DEVNULL, start_new_session=True)
+    finally:
+        log.close()

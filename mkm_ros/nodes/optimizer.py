@@ -177,12 +177,12 @@ class Optimizer(Node):
 
     def wait_for_logger(self):
         """With ``logger`` set: block until that node subscribes to progress, best_error,
-        result, every simulator's run_event and the first simulator's mass_states."""
+        result and the first simulator's run_event and mass_states (the runs it streams)."""
         if not self.logger_name:
             return
         fqn = node_fqn(self.logger_name, self.get_namespace())
         topics = [self.progress_pub.topic_name, self.best_pub.topic_name,
-                  self.result_pub.topic_name, *(r.event_topic for r in self.remotes),
+                  self.result_pub.topic_name, self.remotes[0].event_topic,
                   self.remotes[0].state_topic]
         end = time.monotonic() + self.max_wait_s
 
