@@ -20,7 +20,8 @@ setup(
     zip_safe=False,
     maintainer='mkm_ros developers',
     maintainer_email='maintainers@mkm-ros.org',
-    description='Multiple Kelvin Model crash-test bench for ROS 2: simulate, fit with PSO, log to MCAP, diagnose.',
+    description='Multiple Kelvin Model crash-test bench for ROS 2: simulate, fit with PSO, '
+                'log to MCAP, diagnose.',
     license='Apache-2.0',
     tests_require=['pytest'],
     entry_points={

@@ -7,7 +7,7 @@ duration/dt + 1 messages) and, per repeat, a separate subscriber process that tr
 records the receive time and header stamp of every /simulator/mass_states message (reliable
 QoS of interface.py) until the run's end event. Prints received count, rate, p50/p99/max gap
 between messages, lost messages and the ratio to the nominal 1000 messages/s; medians over the
-repeats at the end. Target: >= 99.5 % of nominal, p99 gap <= 2 ms, none lost. --priority N
+repeats at the end. Target: >= 99.9 % of nominal, p99 gap <= 1.2 ms, none lost. --priority N
 runs the streaming thread and the subscriber with SCHED_FIFO (steadier on a busy machine).
 """
 from __future__ import annotations
@@ -63,6 +63,7 @@ def subscribe(out: str, timeout_s: float, priority: int) -> None:
     future = run.call_async(Trigger.Request())
     ex.spin_until_future_complete(future, timeout_sec=10)
     run_id = json.loads(future.result().message)['run_id']
+
     def done():
         return any(e.get('run_id') == run_id and e['event'] == 'end' for e in events)
 
@@ -127,8 +128,8 @@ def main() -> int:
     env = dict(os.environ, ROS_DOMAIN_ID=str(args.domain_id), PYTHONUNBUFFERED='1',
                ROS_AUTOMATIC_DISCOVERY_RANGE=os.environ.get('ROS_AUTOMATIC_DISCOVERY_RANGE',
                                                             'LOCALHOST'))
-    env['PYTHONPATH'] = os.pathsep.join([str(ROOT)] + [p for p in env.get('PYTHONPATH', '').split(
-        os.pathsep) if p])
+    env['PYTHONPATH'] = os.pathsep.join([str(ROOT)] + [
+        p for p in env.get('PYTHONPATH', '').split(os.pathsep) if p])
     tmp = Path(tempfile.mkdtemp(prefix='bench_rate_'))
     rows = []
     with open(tmp / 'simulator.log', 'w') as log:
@@ -160,8 +161,8 @@ def main() -> int:
           f"{med['rate_hz']:.1f} Hz ({100 * med['ratio']:.2f} %), gap p50 "
           f"{med['gap_p50_ms']:.3f} ms, p99 {med['gap_p99_ms']:.3f} ms, max "
           f"{med['gap_max_ms']:.2f} ms, lost {med['lost']:.0f}")
-    ok = med['ratio'] >= 0.995 and med['gap_p99_ms'] <= 2.0 and med['lost'] == 0
-    print('target (>= 99.5 % of nominal, p99 gap <= 2 ms, none lost): '
+    ok = med['ratio'] >= 0.999 and med['gap_p99_ms'] <= 1.2 and med['lost'] == 0
+    print('target (>= 99.9 % of nominal, p99 gap <= 1.2 ms, none lost): '
           + ('met' if ok else 'NOT met'))
     return 0
 

@@ -384,8 +384,8 @@ def test_simulator_with_effects_is_the_diagnosis_model(tmp_path, monkeypatch):
                 doubles('effect_params', [5.0])]))
             assert not reply.result.successful
             assert 'effect_params: 2 value(s) needed' in reply.result.reason
-            reply = call(ex, get, GetParameters.Request(names=['effects', 'effect_params',
-                                                                 'filter_cfc']))
+            names = ['effects', 'effect_params', 'filter_cfc']
+            reply = call(ex, get, GetParameters.Request(names=names))
             assert [list(reply.values[0].string_array_value),
                     list(reply.values[1].double_array_value),
                     reply.values[2].integer_value] == [['plastic_unloading'], [5.0], 60]

@@ -27,7 +27,6 @@ from __future__ import annotations
 import argparse
 import json
 import os
-import shutil
 import signal
 import subprocess
 import sys
@@ -44,6 +43,7 @@ from mkm_ros.errors import InputError
 from mkm_ros.fitting.problem import build_problem
 from mkm_ros.nodes.graph import bench_graph, fqn, new_bench_id, node_params_yaml
 from mkm_ros.nodes.interface import check_bench_id
+from mkm_ros.reporting.output import write_text
 
 START_TIMEOUT_S = 60.0  # nodes must be in the graph by then (Python + rclpy start-up included)
 STOP_TIMEOUT_S = 15.0   # after SIGINT; then SIGKILL
@@ -86,7 +86,8 @@ def parse_args(argv=None):
 
 
 def bench_overrides(args) -> dict:
-    """Config overrides from the command line, with the crash-data path made absolute."""
+    """Config overrides from the command line (--set NAME=VALUE as `mkm` reads them, the PSO
+    flags), with the crash-data path made absolute."""
     out = parse_overrides(args.set)
     for opt, name in (('particles', 'pso.particles'), ('iterations', 'pso.iterations'),
                       ('seed', 'pso.seed')):
@@ -110,7 +111,8 @@ def params_yaml(values: dict) -> str:
 
 
 def node_command(name: str) -> list[str]:
-    """The installed executable (install/mkm_ros/lib/mkm_ros/<name>), else python -m."""
+    """The installed executable (install/mkm_ros/lib/mkm_ros/<name>), else python -m (the
+    node's module, or mkm_ros for `mkm`)."""
     try:
         from ament_index_python.packages import get_package_prefix
         exe = Path(get_package_prefix('mkm_ros')) / 'lib' / 'mkm_ros' / name
@@ -118,7 +120,7 @@ def node_command(name: str) -> list[str]:
             return [str(exe)]
     except Exception:  # noqa: BLE001 - no ament index or package not installed: run from source
         pass
-    return [sys.executable, '-m', f'mkm_ros.nodes.{name}']
+    return [sys.executable, '-m', 'mkm_ros' if name == 'mkm' else f'mkm_ros.nodes.{name}']
 
 
 class Proc:
@@ -231,16 +233,13 @@ def plot_results(out: Path, problem, result: dict, mcap: Path | None,
 def compare_recording(out: Path, mcap: Path, config: Path, overrides: dict) -> dict:
     """`mkm compare` of the recording into out/compare.json (its output in compare.log);
     returns that JSON."""
-    argv = [sys.executable, '-m', 'mkm_ros', 'compare', str(mcap), '--config', str(config),
-            '--json', str(out / 'compare.json')]
+    argv = node_command('mkm') + ['compare', str(mcap), '--config', str(config),
+                                  '--json', str(out / 'compare.json')]
     for name, value in overrides.items():  # JSON is YAML: --set parses it back
         argv += ['--set', f'{name}={json.dumps(value)}']
     log = out / 'compare.log'
-    src = str(Path(mkm_ros.__file__).resolve().parent.parent)
-    env = dict(os.environ, PYTHONPATH=src + (os.pathsep + os.environ['PYTHONPATH']
-                                             if os.environ.get('PYTHONPATH') else ''))
-    with open(log, 'w') as fh:  # a process of its own: a node does not import the cli
-        status = subprocess.run(argv, stdout=fh, stderr=subprocess.STDOUT, env=env,
+    with open(log, 'w') as fh:  # a process of its own, as the nodes: a front calls no front
+        status = subprocess.run(argv, stdout=fh, stderr=subprocess.STDOUT,
                                 stdin=subprocess.DEVNULL).returncode
     if status != 0:
         tail = log.read_text(errors='replace').strip().splitlines()[-1:]
@@ -309,10 +308,11 @@ def prepare(args):
 def run_graph(args, config: Path, overrides: dict, out: Path) -> str:
     """Start the bench's graph, wait for the optimizer, stop the rest; the first simulator's
     full name. Writes the params files into out."""
-    shutil.copyfile(config, out / 'params.yaml')
+    inputs = [('--config', config)]
+    write_text(out / 'params.yaml', config.read_text(), inputs, 'params.yaml')
     param_files = ['--params-file', str(out / 'params.yaml')]
     if overrides:
-        (out / 'overrides.yaml').write_text(params_yaml(overrides))
+        write_text(out / 'overrides.yaml', params_yaml(overrides), inputs, 'overrides.yaml')
         param_files += ['--params-file', str(out / 'overrides.yaml')]
     namespace = args.namespace.strip('/')
     bench_id = args.bench_id or new_bench_id()
@@ -322,7 +322,7 @@ def run_graph(args, config: Path, overrides: dict, out: Path) -> str:
         final_real_time_factor=args.real_time_factor, stream_priority=args.stream_priority,
         mode=args.mode, diagnose=args.diagnose, diagnosis_json=str(out / 'diagnosis.json'),
         diagnosis_report=str(out))
-    (out / 'nodes.yaml').write_text(node_params_yaml(specs, namespace))
+    write_text(out / 'nodes.yaml', node_params_yaml(specs, namespace), inputs, 'nodes.yaml')
     env = bench_env(args.domain_id)
     print(f"bench {bench_id}: {args.simulators} simulator(s), ROS_DOMAIN_ID "
           f"{env['ROS_DOMAIN_ID']}, results in {out}")

@@ -34,7 +34,7 @@ from std_msgs.msg import Float64, String
 from std_srvs.srv import Trigger
 
 from mkm_ros.config import SCHEMA, load_settings
-from mkm_ros.data.load import load_acd
+from mkm_ros.data.load import input_files, load_acd
 from mkm_ros.diagnosis.pipeline import DEFAULT_SUBSTEPS
 from mkm_ros.errors import InputError
 from mkm_ros.fitting.fit import FitResult, evaluate
@@ -68,6 +68,7 @@ class Optimizer(Node):
             raise InputError(f'simulators: need one or more node names (got {self.sim_names})')
         if self.mode not in MODES:
             raise InputError(f"mode: must be one of {', '.join(MODES)} (got {self.mode!r})")
+        self.inputs = [('acd', f) for f in input_files(values['acd'] or None)]
         self._check_diagnosis_outputs()
         self.settings = load_settings(None, values)
         self.problem = build_problem(self.settings, load_acd(values['acd'] or None))
@@ -125,13 +126,13 @@ class Optimizer(Node):
     def _check_diagnosis_outputs(self):
         """Fail before the fit when an output cannot be written."""
         if self.result_json:
-            check_output(self.result_json)
+            check_output(self.result_json, self.inputs, 'result_json')
         if not self.diagnose:
             return
         if self.diagnosis_substeps < 1:
             raise InputError(f'diagnosis_substeps: must be >= 1 (got {self.diagnosis_substeps})')
         if self.diagnosis_json:
-            check_output(self.diagnosis_json)
+            check_output(self.diagnosis_json, self.inputs, 'diagnosis_json')
         if self.diagnosis_report:
             from pathlib import Path
             try:
@@ -329,9 +330,10 @@ def main(args=None):
                     from mkm_ros.nodes.optimizer_diagnosis import diagnose
                     _, body['diagnosis'] = diagnose(node, result)
                 if node.result_json:
-                    write_json(node.result_json, body)
+                    write_json(node.result_json, body, node.inputs, 'result_json')
                 if node.diagnose and node.diagnosis_json:
-                    write_json(node.diagnosis_json, body['diagnosis'])
+                    write_json(node.diagnosis_json, body['diagnosis'], node.inputs,
+                               'diagnosis_json')
                 node.publish_result(body)
                 print('\n'.join(fit_summary_lines(node.problem, result)))
                 for path in (node.result_json, node.diagnose and node.diagnosis_json):
