@@ -50,9 +50,14 @@ def fqn(namespace: str, name: str) -> str:
 def bench_graph(*, bench_id: str, simulators: int = 1, namespace: str = '',
                 output_dir: str = 'results', file_prefix: str = 'bench_',
                 result_json: str = '', final_real_time_factor: float = 1.0,
-                stream_priority: int = 0, mode: str = 'swarm', diagnose: bool = False,
+                stream_priority: int = 0, mode: str = 'swarm', max_wait_s: float = 60.0,
+                diagnose: bool = False,
                 diagnosis_json: str = '', diagnosis_report: str = '') -> list[NodeSpec]:
-    """The nodes of one bench, the logger first and the optimizer last."""
+    """The nodes of one bench, the logger first and the optimizer last.
+
+    max_wait_s: how long the optimizer waits for its simulators and the logger (start-up of a
+    whole bench on a loaded machine takes longer than one node's).
+    """
     check_bench_id(bench_id)
     names = simulator_names(simulators)
     logger = NodeSpec('logger', 'logger', {
@@ -64,7 +69,7 @@ def bench_graph(*, bench_id: str, simulators: int = 1, namespace: str = '',
             for i, name in enumerate(names)]
     opt = {'bench_id': bench_id, 'simulators': names, 'logger': 'logger', 'mode': mode,
            'result_json': result_json, 'final_real_time_factor': float(final_real_time_factor),
-           'diagnose': bool(diagnose)}
+           'max_wait_s': float(max_wait_s), 'diagnose': bool(diagnose)}
     if diagnose:
         opt.update(diagnosis_json=diagnosis_json, diagnosis_report=diagnosis_report)
     return [logger, *sims, NodeSpec('optimizer', 'optimizer', opt)]
