@@ -1,4 +1,4 @@
-"""Live 1 kHz stream: does an independent subscriber get every mass state, on time?
+"""Live 1 kHz stream: does an independent subscriber get every mass state, on time.
 
     .venv/bin/python benchmarks/bench_rate.py [--duration 10] [--repeat 3] [--domain-id 91]
 
@@ -29,7 +29,7 @@ CONFIG = ROOT / 'config' / 'barrier_nhtsa.yaml'
 
 
 def subscribe(out: str, timeout_s: float, priority: int) -> None:
-    """The subscriber process: RUN, then record every sample until the end event."""
+    """Run the subscriber process: RUN, then record every sample until the end event."""
     if priority > 0:  # before rclpy.init: the DDS threads inherit the policy
         os.sched_setscheduler(0, os.SCHED_FIFO, os.sched_param(priority))
     import rclpy

@@ -43,8 +43,11 @@ def private_domain():
 
 
 def start_python(args: list[str], env: dict, log_path: Path) -> subprocess.Popen:
-    """Start ``python ARGS`` in its own process group (the venv bootstrap re-executes Python,
-    signalling the group reaches the real interpreter whatever it is), output to log_path."""
+    """Start ``python ARGS`` in its own process group, output to log_path.
+
+    The venv bootstrap re-executes Python: signalling the group reaches the real interpreter
+    whatever it is.
+    """
     log = open(log_path, 'wb')
     try:
         return subprocess.Popen([sys.executable, *args], env=env, cwd=REPO, stdout=log,

@@ -37,7 +37,7 @@ from pathlib import Path
 import yaml
 
 import mkm_ros
-from mkm_ros.config import default_config_path, load_settings, parse_overrides
+from mkm_ros.config import default_config_path, load_settings, parse_value
 from mkm_ros.data.load import load_acd
 from mkm_ros.errors import InputError
 from mkm_ros.fitting.problem import build_problem
@@ -86,9 +86,17 @@ def parse_args(argv=None):
 
 
 def bench_overrides(args) -> dict:
-    """Config overrides from the command line (--set NAME=VALUE as `mkm` reads them, the PSO
-    flags), with the crash-data path made absolute."""
-    out = parse_overrides(args.set)
+    """Return the config overrides of the command line.
+
+    --set NAME=VALUE as `mkm` reads them and the PSO flags, with the crash-data path made
+    absolute.
+    """
+    out = {}
+    for item in args.set:
+        if '=' not in item:
+            raise InputError(f"--set: expected NAME=VALUE (got '{item}')")
+        name, value = item.split('=', 1)
+        out[name.strip()] = parse_value(value)
     for opt, name in (('particles', 'pso.particles'), ('iterations', 'pso.iterations'),
                       ('seed', 'pso.seed')):
         if getattr(args, opt) is not None:
@@ -99,7 +107,7 @@ def bench_overrides(args) -> dict:
 
 
 def params_yaml(values: dict) -> str:
-    """A '/**' ROS 2 parameter file of dotted names (nested, as ROS flattens them back)."""
+    """Write a '/**' ROS 2 parameter file of dotted names (nested, as ROS flattens them)."""
     tree: dict = {}
     for name, value in values.items():
         *groups, leaf = name.split('.')
@@ -111,8 +119,11 @@ def params_yaml(values: dict) -> str:
 
 
 def node_command(name: str) -> list[str]:
-    """The installed executable (install/mkm_ros/lib/mkm_ros/<name>), else python -m (the
-    node's module, or mkm_ros for `mkm`)."""
+    """Return the command of an executable.
+
+    The installed one (install/mkm_ros/lib/mkm_ros/<name>), else python -m of the node's
+    module (mkm_ros for `mkm`).
+    """
     try:
         from ament_index_python.packages import get_package_prefix
         exe = Path(get_package_prefix('mkm_ros')) / 'lib' / 'mkm_ros' / name
@@ -172,8 +183,11 @@ def with_signal(pid: int, sig) -> None:
 
 
 def wait_for_graph(sim_names: list[str], procs: list[Proc], domain_id: int, timeout_s: float):
-    """Block until every simulator (full names) serves EVALUATE and a logger subscribes to the
-    first one's mass states."""
+    """Block until the simulators and a logger are in the graph.
+
+    Every simulator (full names) serves EVALUATE and a logger subscribes to the first one's
+    mass states.
+    """
     import rclpy
     from rclpy.context import Context
 
@@ -205,7 +219,7 @@ def wait_for_graph(sim_names: list[str], procs: list[Proc], domain_id: int, time
 
 def plot_results(out: Path, problem, result: dict, mcap: Path | None,
                  simulator: str = '/simulator') -> list[str]:
-    """Final run from the recording (else the core) against the ACD, and the convergence."""
+    """Plot the final run (from the recording, else the core) against the ACD; convergence."""
     import numpy as np
 
     from mkm_ros.reporting.plots import convergence_plot, response_plots
@@ -231,8 +245,10 @@ def plot_results(out: Path, problem, result: dict, mcap: Path | None,
 
 
 def compare_recording(out: Path, mcap: Path, config: Path, overrides: dict) -> dict:
-    """`mkm compare` of the recording into out/compare.json (its output in compare.log);
-    returns that JSON."""
+    """Run `mkm compare` of the recording into out/compare.json; return that JSON.
+
+    Its output goes to out/compare.log.
+    """
     argv = node_command('mkm') + ['compare', str(mcap), '--config', str(config),
                                   '--json', str(out / 'compare.json')]
     for name, value in overrides.items():  # JSON is YAML: --set parses it back
@@ -269,8 +285,11 @@ def print_diagnosis(out: Path, compared: dict) -> None:
 
 
 def bench_env(domain_id: int | None) -> dict:
-    """The nodes' environment: the chosen domain (--domain-id, else ROS_DOMAIN_ID, else one of
-    the bench's own), discovery on this machine unless the user chose a range."""
+    """Return the nodes' environment.
+
+    The chosen domain (--domain-id, else ROS_DOMAIN_ID, else one of the bench's own), discovery
+    on this machine unless the user chose a range.
+    """
     env = dict(os.environ)
     if domain_id is None:
         domain_id = int(env.get('ROS_DOMAIN_ID') or 50 + os.getpid() % 50)
@@ -284,8 +303,10 @@ def bench_env(domain_id: int | None) -> dict:
 
 
 def prepare(args):
-    """Check everything the nodes would refuse (one error line here, not in four processes);
-    (config path, overrides, problem, results folder)."""
+    """Check everything the nodes would refuse: one error line here, not in four processes.
+
+    Returns (config path, overrides, problem, results folder).
+    """
     config = Path(args.config) if args.config else default_config_path()
     overrides = bench_overrides(args)
     if args.simulators < 1:
@@ -306,8 +327,10 @@ def prepare(args):
 
 
 def run_graph(args, config: Path, overrides: dict, out: Path) -> str:
-    """Start the bench's graph, wait for the optimizer, stop the rest; the first simulator's
-    full name. Writes the params files into out."""
+    """Start the bench's graph, wait for the optimizer, stop the rest.
+
+    Writes the params files into out; returns the first simulator's full name.
+    """
     inputs = [('--config', config)]
     write_text(out / 'params.yaml', config.read_text(), inputs, 'params.yaml')
     param_files = ['--params-file', str(out / 'params.yaml')]

@@ -1,5 +1,7 @@
-"""The bench's ROS 2 graph, described once: `bench` starts it as processes, the launch file
-(launch/bench.launch.py) as launch_ros Node actions.
+"""The bench's ROS 2 graph, described once.
+
+`bench` starts it as processes, the launch file (launch/bench.launch.py) as launch_ros Node
+actions.
 
 A bench is a logger, N simulators and an optimizer that share one bench_id (and optionally a
 namespace); the first simulator publishes /clock and streams the final run; the optimizer waits
@@ -20,8 +22,10 @@ PACKAGE = 'mkm_ros'
 
 @dataclass
 class NodeSpec:
-    """One node of the graph: executable, node name, and its own parameters (beside the
-    shared params files when ``shared`` is true)."""
+    """One node of the graph: executable, node name, and its own parameters.
+
+    The shared params files come first when ``shared`` is true.
+    """
 
     executable: str
     name: str
@@ -30,12 +34,12 @@ class NodeSpec:
 
 
 def new_bench_id() -> str:
-    """A fresh bench id: bench_<YYYYmmdd_HHMMSS>_<6 hex>."""
+    """Return a fresh bench id: bench_<YYYYmmdd_HHMMSS>_<6 hex>."""
     return time.strftime('bench_%Y%m%d_%H%M%S_') + uuid.uuid4().hex[:6]
 
 
 def simulator_names(count: int) -> list[str]:
-    """simulator, simulator_2, ..., simulator_N."""
+    """Return the simulator names: simulator, simulator_2, ..., simulator_N."""
     if count < 1:
         raise ValueError(f'simulators: need at least 1 (got {count})')
     return ['simulator'] + [f'simulator_{i}' for i in range(2, count + 1)]
@@ -53,7 +57,7 @@ def bench_graph(*, bench_id: str, simulators: int = 1, namespace: str = '',
                 stream_priority: int = 0, mode: str = 'swarm', max_wait_s: float = 60.0,
                 diagnose: bool = False,
                 diagnosis_json: str = '', diagnosis_report: str = '') -> list[NodeSpec]:
-    """The nodes of one bench, the logger first and the optimizer last.
+    """Return the nodes of one bench, the logger first and the optimizer last.
 
     max_wait_s: how long the optimizer waits for its simulators and the logger (start-up of a
     whole bench on a loaded machine takes longer than one node's).

@@ -109,6 +109,8 @@ def check_bench_id(value: str) -> str:
 
 
 def batch_digest(X) -> str:
-    """sha256 of a batch (P, 2E) as the simulator holds it (float64, C order): an
-    EVALUATE_BATCH reply names the sets it scored with it."""
+    """Return the sha256 of a batch (P, 2E) as the simulator holds it (float64, C order).
+
+    An EVALUATE_BATCH reply names the sets it scored with it.
+    """
     return hashlib.sha256(np.ascontiguousarray(X, dtype=np.float64).tobytes()).hexdigest()

@@ -51,7 +51,7 @@ RESULT_GRACE_S = 0.3   # time RESULT has to reach subscribers before the node ex
 
 
 def node_fqn(name: str, namespace: str) -> str:
-    """A node name resolved against a namespace ('/ns/logger')."""
+    """Resolve a node name against a namespace ('/ns/logger')."""
     if name.startswith('/'):
         return name
     return namespace.rstrip('/') + '/' + name
@@ -146,7 +146,7 @@ class Optimizer(Node):
         self.loop.spin_once(timeout_sec=0.002)
 
     def wait(self, future, r: Remote, what: str):
-        """The result of a call outside the swarm loop; waits up to max_wait_s."""
+        """Return the result of a call outside the swarm loop; wait up to max_wait_s."""
         limit = max(self.max_wait_s, self.call_timeout_s)
         end = time.monotonic() + limit
         while not future.done():
@@ -157,8 +157,10 @@ class Optimizer(Node):
         return future.result()
 
     def wait_ready(self):
-        """Wait up to max_wait_s for every simulator (start with those that answered), then
-        for the logger."""
+        """Wait up to max_wait_s for every simulator, then for the logger.
+
+        The fit starts with the simulators that answered.
+        """
         ev = self.evaluator
         end = time.monotonic() + self.max_wait_s
         while any(r.state == 'unknown' for r in self.remotes) and time.monotonic() < end:
@@ -177,8 +179,11 @@ class Optimizer(Node):
         self.wait_for_logger()
 
     def wait_for_logger(self):
-        """With ``logger`` set: block until that node subscribes to progress, best_error,
-        result and the first simulator's run_event and mass_states (the runs it streams)."""
+        """Block until the logger (when ``logger`` is set) subscribes to what it records.
+
+        That is progress, best_error, result and the first simulator's run_event and
+        mass_states (the runs it streams).
+        """
         if not self.logger_name:
             return
         fqn = node_fqn(self.logger_name, self.get_namespace())

@@ -24,7 +24,7 @@ T = Parameter.Type
 
 
 def ros_type(default) -> Parameter.Type:
-    """The ROS parameter type of a default value; a list is a double array unless of strings."""
+    """Return the ROS type of a default value; a list is a double array unless of strings."""
     if isinstance(default, bool):
         return T.BOOL
     if isinstance(default, int):
@@ -42,7 +42,7 @@ def ros_type(default) -> Parameter.Type:
 
 def descriptor(description: str, ptype: Parameter.Type, *, read_only: bool = False,
                low=None, high=None, constraints: str = '') -> ParameterDescriptor:
-    """A statically typed descriptor; low/high become ROS's range (doubles and integers)."""
+    """Return a statically typed descriptor; low/high become ROS's range (double, int)."""
     d = ParameterDescriptor(description=description, type=ptype.value, read_only=read_only,
                             additional_constraints=constraints)
     if ptype == T.DOUBLE and low is not None:
@@ -54,8 +54,10 @@ def descriptor(description: str, ptype: Parameter.Type, *, read_only: bool = Fal
 
 
 def schema_descriptor(name: str, spec, read_only: bool = False) -> ParameterDescriptor:
-    """Descriptor of a config.Param: description with units, type, range, read-only when the
-    spec or ``read_only`` says so."""
+    """Return the descriptor of a config.Param: description with units, type, range.
+
+    Read-only when the spec or ``read_only`` says so.
+    """
     ptype = ros_type(spec.default)
     units = f' [{spec.units}]' if spec.units else ''
     constraints = ''
@@ -93,8 +95,10 @@ def declare(node, name: str, default, desc: ParameterDescriptor):
 
 
 def declare_schema(node, names, read_only=()) -> dict:
-    """Declare SCHEMA parameters ``names`` on ``node`` (those in ``read_only`` or read-only in
-    the SCHEMA: read-only); returns {name: value}."""
+    """Declare SCHEMA parameters ``names`` on ``node``; return {name: value}.
+
+    Those in ``read_only`` or read-only in the SCHEMA are read-only.
+    """
     from mkm_ros.config import SCHEMA
     values = {}
     for name in names:
@@ -105,7 +109,7 @@ def declare_schema(node, names, read_only=()) -> dict:
 
 
 def coerce(param: Parameter, ptype: Parameter.Type) -> Parameter:
-    """param converted to ptype where this package accepts it (see the module docstring)."""
+    """Convert param to ptype where this package accepts it (see the module docstring)."""
     value = param.value
     if ptype == T.DOUBLE:
         if param.type_ == T.INTEGER:
@@ -120,7 +124,7 @@ def coerce(param: Parameter, ptype: Parameter.Type) -> Parameter:
 
 
 def number_text(text: str) -> float | None:
-    """A decimal or scientific number written as text (``1e5``, ``-2.5E-3``), else None."""
+    """Read a decimal or scientific number (``1e5``, ``-2.5E-3``) from text; else None."""
     s = text.strip()
     if not s or s.lower().lstrip('+-') in ('inf', 'infinity', 'nan'):
         return None
@@ -131,7 +135,7 @@ def number_text(text: str) -> float | None:
 
 
 def pre_set_coercion(node):
-    """A pre-set parameters callback applying coerce() against the declared types."""
+    """Return a pre-set parameters callback applying coerce() against the declared types."""
     def callback(params):
         out = []
         for p in params:
@@ -144,7 +148,7 @@ def pre_set_coercion(node):
 
 
 def plain(value):
-    """A parameter value as config.py expects it: arrays as lists."""
+    """Return a parameter value as config.py expects it: arrays as lists."""
     if value is not None and not isinstance(value, (str, bytes)) and hasattr(value, '__len__'):
         return list(value)
     return value

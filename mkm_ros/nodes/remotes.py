@@ -133,8 +133,11 @@ class Evaluator:
             r.next_probe = now + PROBE_PERIOD_S
 
     def compare(self, r: Remote, reply):
-        """The simulator must be this bench's, alone under its name, have the model/scenario/
-        objective parameters this fit scores, and simulate the plain chain."""
+        """Check a simulator's parameters (FitFailed when it does not fit this fit).
+
+        It must be this bench's, alone under its name, have the model/scenario/objective
+        parameters this fit scores, and simulate the plain chain.
+        """
         servers = self.node.count_services(f'{r.fqn}/{api.EVALUATE[2:]}')
         if servers > 1:
             raise FitFailed(f"{servers} nodes answer as simulator '{r.fqn}': another bench on "
@@ -163,7 +166,7 @@ class Evaluator:
 
     # -- one swarm ---------------------------------------------------------------------------
     def jobs(self, n: int) -> deque:
-        """The swarm's candidates as jobs: one per candidate, or one chunk per simulator."""
+        """Split the swarm's candidates into jobs: one per candidate, or a chunk per simulator."""
         if self.mode == 'particle':
             return deque((i,) for i in range(n))
         live = max(1, sum(r.state != 'unknown' for r in self.remotes))

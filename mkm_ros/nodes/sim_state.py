@@ -40,7 +40,7 @@ class Extension:
     model: fx.ExtendedModel | None
 
     def vector(self, kc: np.ndarray) -> np.ndarray:
-        """The extended model's parameter vector: k and c, then the effects' parameters."""
+        """Return the extended model's vector: k and c, then the effects' parameters."""
         return np.concatenate([kc, self.params])
 
     def parameters(self) -> dict[str, float]:
@@ -56,8 +56,11 @@ class Extension:
 
 
 def extension(problem: FitProblem, values: dict) -> Extension:
-    """Check effects, effect_params, filter_cfc, diagnosis_substeps against each other and the
-    problem (InputError naming the parameter); the ExtendedModel they define."""
+    """Check the chain's extension and build the ExtendedModel it defines.
+
+    effects, effect_params, filter_cfc and diagnosis_substeps are checked against each other
+    and the problem (InputError naming the parameter).
+    """
     names = list(values['effects'])
     effects = tuple(fx.get(n) for n in names)
     raw = [float(v) for v in values['effect_params']]
@@ -86,7 +89,7 @@ def extension(problem: FitProblem, values: dict) -> Extension:
 
 
 def check_limits(problem: FitProblem) -> None:
-    """InputError when one run of the problem's scenario exceeds MAX_SAMPLES or MAX_STEPS."""
+    """Raise InputError when a run of the scenario exceeds MAX_SAMPLES or MAX_STEPS."""
     sc = problem.scenario
     if sc.n_samples > MAX_SAMPLES:
         raise InputError(f'scenario: {sc.n_samples} samples per run (duration_s / dt_s) exceed '
@@ -97,7 +100,7 @@ def check_limits(problem: FitProblem) -> None:
 
 
 def batch_matrix(problem: FitProblem, values: dict[str, list]) -> np.ndarray:
-    """The (P, 2E) candidates of batch.k1.. batch.cE (P = 0 when all are empty), checked."""
+    """Return the (P, 2E) candidates of batch.k1.. batch.cE (P = 0 when empty), checked."""
     names = problem.names
     columns = [np.asarray(values[f'batch.{n}'], dtype=float) for n in names]
     sizes = {c.size for c in columns}
@@ -122,8 +125,11 @@ def batch_matrix(problem: FitProblem, values: dict[str, list]) -> np.ndarray:
 
 @dataclass(frozen=True)
 class SimState:
-    """Checked values, the problem they define, the current set x = [k.., c..] (SI), the
-    extension, and the batch candidates (P, 2E)."""
+    """What the simulator simulates.
+
+    Checked values, the problem they define, the current set x = [k.., c..] (SI), the
+    extension, and the batch candidates (P, 2E).
+    """
 
     values: dict
     problem: FitProblem
@@ -134,7 +140,7 @@ class SimState:
 
 def build_state(values: dict, ext_values: dict, batch_values: dict, acd,
                 previous: SimState | None = None) -> SimState:
-    """The SimState of these parameter values (InputError naming the first wrong one).
+    """Build the SimState of these parameter values (InputError naming the first wrong one).
 
     The problem is rebuilt only when a model, scenario or objective value changed; the extension
     and the batch only when theirs (or the problem) did.
@@ -155,7 +161,7 @@ def build_state(values: dict, ext_values: dict, batch_values: dict, acd,
 
 
 def ext_state(state: SimState) -> dict:
-    """The extension parameter values of a state (as the simulator declares them)."""
+    """Return the extension parameter values of a state (as the simulator declares them)."""
     e = state.ext
     return {'effects': list(e.names), 'effect_params': [float(v) for v in e.params],
             'filter_cfc': e.cfc, 'diagnosis_substeps': e.substeps}

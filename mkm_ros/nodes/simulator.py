@@ -71,7 +71,7 @@ def schema_names() -> list[str]:
 
 
 def check_own(name, value):
-    """InputError for a bad real_time_factor or run_kind (ROS checks the rest)."""
+    """Raise InputError for a bad real_time_factor or run_kind (ROS checks the rest)."""
     if name == 'real_time_factor' and not (math.isfinite(value) and value >= 0):
         raise InputError(f'real_time_factor: must be a finite number >= 0 (got {value})')
     if name == 'run_kind' and value not in RUN_KINDS:
@@ -205,8 +205,11 @@ class Simulator(Node):
         return f'{self._tag}-{next(self._ids):04d}'
 
     def _simulate(self, state: SimState):
-        """The current set through the core: FitProblem.simulate of one set, or with effects
-        or a filter the diagnosis' ExtendedModel.simulate of its one vector."""
+        """Simulate the current set through the core.
+
+        FitProblem.simulate of one set, or with effects or a filter the diagnosis'
+        ExtendedModel.simulate of its one vector.
+        """
         model = state.ext.model
         if model is None:
             return state.problem.simulate(state.x[None, :])
@@ -221,7 +224,7 @@ class Simulator(Node):
         return response
 
     def _try_simulate(self, state, response):
-        """The state's response, or None with the reason put in the Trigger response."""
+        """Return the state's response, or None with the reason put in the Trigger response."""
         try:
             return self._simulate(state)
         except (InputError, ValueError, np.linalg.LinAlgError) as exc:

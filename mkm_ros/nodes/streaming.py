@@ -31,8 +31,11 @@ def time_msg(ns: int) -> Time:
 
 @dataclass
 class Run:
-    """A computed trajectory waiting to be streamed. x, v, a: (T, N) in m, m/s, m/s²;
-    rtf: real-time factor (0 = as fast as possible); event: the run_event fields."""
+    """A computed trajectory waiting to be streamed.
+
+    x, v, a: (T, N) in m, m/s, m/s²; rtf: real-time factor (0 = as fast as possible); event:
+    the run_event fields.
+    """
 
     run_id: str
     kind: str
