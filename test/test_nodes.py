@@ -268,6 +268,24 @@ def test_optimizer_without_simulators_fails_clearly(tmp_path, monkeypatch):
     assert '[ERROR]' in text and 'nobody' in text and 'max_wait_s' in text
 
 
+def test_optimizer_uses_only_its_benchs_simulators(tmp_path, monkeypatch):
+    """A simulator of another bench is refused; so is a name two nodes answer to."""
+    _, env = ros_env(7, monkeypatch)
+    with processes() as procs:
+        procs += [simulator(env, tmp_path / 'other.log', 'sim_other', ['-p', 'bench_id:=other']),
+                  simulator(env, tmp_path / 'twin1.log', 'twin', ['-p', 'bench_id:=mine']),
+                  simulator(env, tmp_path / 'twin2.log', 'twin', ['-p', 'bench_id:=mine'])]
+        opts = [optimizer(env, tmp_path / f'{n}.log', (2, 1), [n],
+                          ['-p', 'bench_id:=mine', '-p', 'max_wait_s:=20.0'])
+                for n in ('sim_other', 'twin')]
+        procs += opts
+        assert [o.wait(60) for o in opts] == [1, 1]
+    text = (tmp_path / 'sim_other.log').read_text()
+    assert "[ERROR]" in text and "belongs to bench 'other'" in text and 'not used' in text
+    text = (tmp_path / 'twin.log').read_text()
+    assert '[ERROR]' in text and "2 nodes answer as simulator '/twin'" in text
+
+
 def test_fit_survives_a_killed_simulator(tmp_path, monkeypatch):
     domain, env = ros_env(3, monkeypatch)
     out = tmp_path / 'result.json'
@@ -337,6 +355,10 @@ def test_bench_end_to_end(tmp_path, monkeypatch):
                   bag.messages(connections=[conns['/simulator/run_event']])]
     assert [e['event'] for e in events] == ['start', 'end']
     assert events[0]['kind'] == 'final' and events[0]['run_id'] == result['ros']['final_run_id']
+    # one bench id on every payload; one naming of the masses, m1 (body) .. m7 (front)
+    assert result['bench_id'].startswith('bench_')
+    assert {e['bench_id'] for e in events} == {result['bench_id']}
+    assert events[0]['mass_names'] == list(states[0][1].name) == [f'm{i}' for i in range(1, 8)]
     assert events[0]['parameters'] == result['parameters']
     # the recorded final run is the core's response of the best parameters
     best = problem.simulate(problem.vector(result['parameters']))
