@@ -270,12 +270,14 @@ def test_optimizer_without_simulators_fails_clearly(tmp_path, monkeypatch):
 
 def test_optimizer_uses_only_its_benchs_simulators(tmp_path, monkeypatch):
     """A simulator of another bench is refused; so is a name two nodes answer to."""
-    _, env = ros_env(7, monkeypatch)
+    domain, env = ros_env(7, monkeypatch)
     with processes() as procs:
         procs += [simulator(env, tmp_path / 'other.log', 'sim_other', ['-p', 'bench_id:=other']),
                   simulator(env, tmp_path / 'twin1.log', 'twin', ['-p', 'bench_id:=mine']),
                   simulator(env, tmp_path / 'twin2.log', 'twin', ['-p', 'bench_id:=mine'])]
-        opts = [optimizer(env, tmp_path / f'{n}.log', (2, 1), [n],
+        with ros_node(domain) as (node, ex):  # both twins discovered: the graph as it is
+            assert rosutil.spin_until(ex, lambda: node.count_services('/twin/evaluate') == 2, 60)
+        opts = [optimizer(env, tmp_path / f'{n}.log', (4, 20), [n],
                           ['-p', 'bench_id:=mine', '-p', 'max_wait_s:=20.0'])
                 for n in ('sim_other', 'twin')]
         procs += opts

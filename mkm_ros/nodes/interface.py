@@ -19,7 +19,9 @@ RUN_EVENT = '~/run_event'      # std_msgs/msg/String, JSON: see RunEvent fields 
 CLOCK = '/clock'               # rosgraph_msgs/msg/Clock, simulated time
 EVALUATE = '~/evaluate'        # std_srvs/srv/Trigger: simulate the current parameters as fast as
 #                                possible; message = JSON {"run_id", "bench_id", "t_s",
-#                                "body_accel_mps2", "deformation_m", "stable", "parameters":
+#                                "body_accel_mps2", "deformation_m", "stable", "error" (the
+#                                fit objective, m/s²; null when unstable or extended),
+#                                "parameters":
 #                                {k1..: value used, "<effect>.<param>": value}, "effects",
 #                                "effect_params",
 #                                "filter_cfc", "diagnosis_substeps"};

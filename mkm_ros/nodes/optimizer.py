@@ -24,6 +24,7 @@ from __future__ import annotations
 import json
 import time
 
+import numpy as np
 import rclpy
 from rclpy.duration import Duration
 from rclpy.exceptions import ParameterException
@@ -48,6 +49,7 @@ from mkm_ros.reporting.output import check_output, write_json
 from mkm_ros.reporting.summary import fit_summary_lines
 
 RESULT_GRACE_S = 0.3   # time RESULT has to reach subscribers before the node exits
+DISCOVERY_SETTLE_S = 1.0  # after the simulators answered: discovery of the rest of the graph
 
 
 def node_fqn(name: str, namespace: str) -> str:
@@ -55,6 +57,13 @@ def node_fqn(name: str, namespace: str) -> str:
     if name.startswith('/'):
         return name
     return namespace.rstrip('/') + '/' + name
+
+
+def check_same(r: Remote, response: Response, core, what: str, log) -> None:
+    """Warn when a simulator's response differs from the core's SimResult ``core``."""
+    if not np.array_equal(response.body_accel_mps2, core.body_accel_mps2[0]):
+        log.warning(f"simulator '{r.name}': its response of {what} differs from this "
+                    "process's (another version of the package there?)")
 
 
 class Optimizer(Node):
@@ -168,6 +177,11 @@ class Optimizer(Node):
                 if r.state == 'unknown':
                     ev.probe(r, time.monotonic())
             self.spin_a_little()
+        end = time.monotonic() + DISCOVERY_SETTLE_S  # a twin of a simulator shows up late
+        while time.monotonic() < end:
+            self.spin_a_little()
+        for r in self.remotes:
+            ev.check_unique(r)
         silent = [r.name for r in self.remotes if r.state == 'unknown']
         if len(silent) == len(self.remotes):
             raise FitFailed(f"no simulator answered within max_wait_s={self.max_wait_s:g} s "
@@ -226,15 +240,16 @@ class Optimizer(Node):
         result = swarm.result()
         if not result.success:
             raise FitFailed('no candidate gave a finite error (all unstable or rejected)')
-        final = self._finish(p.parameters(result.x))
-        metrics = evaluate(p, final['response'])
+        best = p.simulate(result.x)  # the core's response, as `mkm fit` reports it
+        final = self._finish(p.parameters(result.x), best)
+        metrics = evaluate(p, best)
         on_bound = [str(n) for n in result.on_bound]
         for name in on_bound:
             self.get_logger().warning(f'{name} ended on its search bound '
                                       f'({p.parameters(result.x)[name]:.6g}); widen bounds or '
                                       'treat it as not identified by the data')
         fr = FitResult(float(result.fun), p.parameters(result.x), result, metrics, wall,
-                       final['response'], on_bound, list(p.notes))
+                       best, on_bound, list(p.notes))
         ros = {'bench_id': self.bench_id, 'mode': self.mode, 'simulators': self.sim_names,
                'evaluations': {r.name: r.evaluations for r in self.remotes},
                'timeouts': {r.name: r.timeouts for r in self.remotes},
@@ -264,12 +279,16 @@ class Optimizer(Node):
                                       f"{what} on '{r.name}'")
         return r
 
-    def _finish(self, best: dict) -> dict:
-        """Best parameters on the first answering simulator: evaluate, then the final run."""
+    def _finish(self, best: dict, core) -> dict:
+        """Set the best parameters on the first answering simulator; evaluate; final run.
+
+        The simulator's response must be the core's (``core``, a SimResult).
+        """
         r = self.first_live('final run')
         extra = [Parameter('run_kind', Parameter.Type.STRING, 'final'),
                  Parameter('real_time_factor', Parameter.Type.DOUBLE, float(self.final_rtf))]
         response = self.set_and_evaluate(r, doubles(best) + extra, 'the best parameters')
+        check_same(r, response, core, 'the best parameters', self.get_logger())
         out = {'simulator': r.name, 'response': response, 'run_id': None}
         if self.final_run:
             out['run_id'] = self.stream_run(r, response.t_s, 'final')

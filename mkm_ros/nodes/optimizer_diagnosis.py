@@ -22,6 +22,7 @@ from rclpy.parameter import Parameter
 from mkm_ros.diagnosis import effects as fx
 from mkm_ros.diagnosis.pipeline import data_cfc, run_diagnosis, summary_lines, write_report
 from mkm_ros.fitting.fit import evaluate
+from mkm_ros.nodes.optimizer import check_same
 from mkm_ros.nodes.remotes import FitFailed, doubles
 
 SAME_RUN_REL = 1e-6  # a streamed diagnosis run whose error differs more is warned about
@@ -89,6 +90,17 @@ def _errors_note(cfc: int, streamed: float) -> str:
             "candidates' budget)")
 
 
+def _core_response(node, kc, effects: tuple, effect_params, cfc: int):
+    """Return the core's response of a diagnosis run, as the simulator computes it."""
+    p = node.problem
+    if not effects and not cfc:
+        return p.simulate(np.asarray(kc, float))
+    model = fx.ExtendedModel(p, tuple(fx.get(e) for e in effects), node.diagnosis_substeps,
+                             cfc or None)
+    return model.simulate(np.concatenate([np.asarray(kc, float),
+                                          np.asarray(effect_params, float)]))
+
+
 def _run(node, r, kind: str, kc: np.ndarray, effects: tuple, effect_params, cfc: int) -> dict:
     """Set k, c, effects and filter on r, evaluate (for the error), stream a run of kind."""
     p = node.problem
@@ -104,7 +116,9 @@ def _run(node, r, kind: str, kc: np.ndarray, effects: tuple, effect_params, cfc:
     if response.parameters != dict(values, **dict(zip(names, map(float, effect_params)))):
         raise FitFailed(f"simulator '{r.name}' evaluated other parameters than the {kind} "
                         'run (changed by another client?)')
-    metrics = evaluate(p, response)
+    core = _core_response(node, kc, effects, effect_params, cfc)
+    check_same(r, response, core, f'the {kind} run', node.get_logger())
+    metrics = evaluate(p, core)
     run_id = node.stream_run(r, response.t_s, kind)
     return {'run_id': run_id, 'effects': list(effects),
             'effect_params': [float(v) for v in effect_params], 'filter_cfc': int(cfc),

@@ -2,10 +2,11 @@
 
 A job is a tuple of candidate indices of one swarm. In ``particle`` mode a job is one candidate:
 its k and c are set with one SetParametersAtomically (rclpy's AsyncParameterClient), simulated
-by EVALUATE and scored here with the problem's objective. In ``swarm`` mode a job is a chunk of
+and scored by EVALUATE. In ``swarm`` mode a job is a chunk of
 the swarm (one per simulator): its sets go in one SetParametersAtomically of the batch.* array
-parameters, and one EVALUATE_BATCH returns every set's error, scored on the simulator by the
-same objective (FitProblem.errors, as `mkm fit` scores its swarm). A simulator that does not
+parameters, and one EVALUATE_BATCH returns every set's error. Both are scored on the simulator
+by the objective of `mkm fit` (FitProblem.score of the simulated sets, as `mkm fit` scores its
+swarm): one code path, whatever the objective weighs. A simulator that does not
 answer within call_timeout_s gives its job back to the others and is probed until it answers
 again; with none answering for max_wait_s the fit fails with one error line.
 """
@@ -37,20 +38,27 @@ class FitFailed(Exception):
 
 @dataclass
 class Response:
-    """A simulator's EVALUATE reply as arrays, shaped like SimResult for the objective."""
+    """A simulator's EVALUATE reply.
+
+    Body acceleration and deformation as arrays, the fit objective it computed (m/s², inf when
+    unstable; None for an extended chain).
+    """
 
     t_s: np.ndarray
-    body_accel_mps2: np.ndarray  # (1, T) m/s²
-    deformation_m: np.ndarray    # (1, T) m
-    stable: np.ndarray           # (1,)
+    body_accel_mps2: np.ndarray  # (T,) m/s²
+    deformation_m: np.ndarray    # (T,) m
+    stable: bool
+    error: float | None
     parameters: dict
     run_id: str
 
     @classmethod
     def from_json(cls, text: str) -> 'Response':
         d = json.loads(text)
-        return cls(np.asarray(d['t_s'], float), np.asarray([d['body_accel_mps2']], float),
-                   np.asarray([d['deformation_m']], float), np.asarray([bool(d['stable'])]),
+        err = d.get('error')
+        error = (math.inf if err is None else float(err)) if not d.get('effects') else None
+        return cls(np.asarray(d['t_s'], float), np.asarray(d['body_accel_mps2'], float),
+                   np.asarray(d['deformation_m'], float), bool(d['stable']), error,
                    dict(d['parameters']), str(d['run_id']))
 
 
@@ -132,17 +140,24 @@ class Evaluator:
             r.drop_call()
             r.next_probe = now + PROBE_PERIOD_S
 
-    def compare(self, r: Remote, reply):
-        """Check a simulator's parameters (FitFailed when it does not fit this fit).
+    def check_unique(self, r: Remote):
+        """Raise FitFailed when more than one node serves the simulator's name.
 
-        It must be this bench's, alone under its name, have the model/scenario/objective
-        parameters this fit scores, and simulate the plain chain.
+        The graph as discovered so far: checked again before every swarm.
         """
         servers = self.node.count_services(f'{r.fqn}/{api.EVALUATE[2:]}')
         if servers > 1:
             raise FitFailed(f"{servers} nodes answer as simulator '{r.fqn}': another bench on "
                             'this ROS domain uses the same names; give this bench its own '
                             'namespace or ROS_DOMAIN_ID')
+
+    def compare(self, r: Remote, reply):
+        """Check a simulator's parameters (FitFailed when it does not fit this fit).
+
+        It must be this bench's, alone under its name, have the model/scenario/objective
+        parameters this fit scores, and simulate the plain chain.
+        """
+        self.check_unique(r)
         names = list(self.shared) + list(LINEAR) + ['bench_id']
         got = {n: parameter_value_to_python(v) for n, v in zip(names, reply.values)}
         theirs = got['bench_id'] if got['bench_id'] is not None else ''
@@ -175,6 +190,9 @@ class Evaluator:
 
     def evaluate_swarm(self, X: np.ndarray) -> np.ndarray:
         """Errors (m/s²) of candidates X (P, 2E), spread over the simulators."""
+        for r in self.remotes:
+            if r.state != 'unknown':
+                self.check_unique(r)
         pending = self.jobs(len(X))
         errors = np.full(len(X), math.nan)
         self.retries = {}
@@ -296,4 +314,4 @@ class Evaluator:
                 raise FitFailed(f"simulator '{r.name}': output grid of {resp.t_s.size} samples "
                                 f'differs from the fit target ({tg.size}); same params file?')
             r.grid_checked = True
-        return self.problem.score(resp)
+        return np.array([resp.error])

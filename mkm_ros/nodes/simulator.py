@@ -236,9 +236,13 @@ class Simulator(Node):
         sim = self._try_simulate(state, response)
         if sim is None:
             return response
+        error = None
+        if state.ext.model is None:  # the fit's objective, as the optimizer's particle mode uses
+            error = float(state.problem.score(sim)[0])
         response.success = True
         response.message = json.dumps({
             'run_id': run_id, 'bench_id': self.bench_id, 'stable': bool(sim.stable[0]),
+            'error': error if error is not None and math.isfinite(error) else None,
             'parameters': self._set_values(state), **state.ext.event(),
             't_s': sim.t_s.tolist(), 'body_accel_mps2': sim.body_accel_mps2[0].tolist(),
             'deformation_m': sim.deformation_m[0].tolist()})
