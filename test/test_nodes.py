@@ -1,141 +1,24 @@
-"""Simulator, optimizer and bench as real processes, each test on its own local ROS 2 domain."""
+"""Simulator and optimizer as real processes, each test on its own local ROS 2 domain."""
 import json
 import math
 import os
 import signal
-import subprocess
-import sys
 import time
-import warnings
-from contextlib import contextmanager
 
-import numpy as np
 import pytest
-import rclpy
 from rcl_interfaces.srv import GetParameters, SetParameters, SetParametersAtomically
-from rclpy.executors import SingleThreadedExecutor
-from rclpy.parameter import Parameter
 from std_msgs.msg import String
 from std_srvs.srv import Trigger
 
 import rosutil
-from mkm_ros import diagnosis as fx
-from mkm_ros.config import default_config_path, load_settings
+from mkm_ros.config import load_settings
 from mkm_ros.data.load import load_acd
-from mkm_ros.diagnosis import DEFAULT_SUBSTEPS, run_diagnosis
-from mkm_ros.fitting.fit import evaluate, fit
+from mkm_ros.diagnosis import effects as fx
+from mkm_ros.diagnosis.pipeline import DEFAULT_SUBSTEPS
 from mkm_ros.fitting.problem import build_problem
-
-CONFIG = str(default_config_path())
-DOMAIN_BASE = 150 + (os.getpid() % 10) * 8  # 150..229: one domain per test, <= 232 as DDS allows
-REL = 1e-9
-
-
-def ros_env(offset: int, monkeypatch) -> tuple[int, dict]:
-    """A private domain for this test, set in our env (before rclpy.init) and the children's."""
-    domain = DOMAIN_BASE + offset
-    monkeypatch.setenv('ROS_DOMAIN_ID', str(domain))
-    monkeypatch.setenv('ROS_AUTOMATIC_DISCOVERY_RANGE', 'LOCALHOST')
-    monkeypatch.delenv('ROS_LOCALHOST_ONLY', raising=False)
-    env = dict(os.environ, PYTHONUNBUFFERED='1')
-    env['PYTHONPATH'] = os.pathsep.join([str(rosutil.REPO)] + [
-        p for p in env.get('PYTHONPATH', '').split(os.pathsep) if p])
-    return domain, env
-
-
-@contextmanager
-def processes():
-    """Started processes are stopped (SIGINT to the group, then SIGKILL) whatever happens."""
-    procs = []
-    try:
-        yield procs
-    finally:
-        for p in procs:
-            try:
-                rosutil.stop(p, timeout=10)
-            except subprocess.TimeoutExpired:
-                pass
-
-
-@contextmanager
-def ros_node(domain: int):
-    ctx = rclpy.Context()
-    rclpy.init(context=ctx, domain_id=domain)
-    node = rclpy.create_node('test_nodes', context=ctx)
-    ex = SingleThreadedExecutor(context=ctx)
-    ex.add_node(node)
-    try:
-        yield node, ex
-    finally:
-        node.destroy_node()
-        rclpy.try_shutdown(context=ctx)
-
-
-def call(ex, client, request, timeout=10.0):
-    assert client.wait_for_service(timeout), f'{client.srv_name} not available'
-    future = client.call_async(request)
-    ex.spin_until_future_complete(future, timeout_sec=timeout)
-    assert future.done(), f'{client.srv_name}: no answer'
-    return future.result()
-
-
-def param(name, value):
-    """A Parameter message of a typed value (rclpy's own builder; [] of strings: see strings)."""
-    return Parameter(name, value=value).to_parameter_msg()
-
-
-def strings(name, values):
-    """A STRING_ARRAY Parameter message ([] included)."""
-    return Parameter(name, Parameter.Type.STRING_ARRAY, list(values)).to_parameter_msg()
-
-
-def doubles(name, values):
-    """A DOUBLE_ARRAY Parameter message ([] included)."""
-    return Parameter(name, Parameter.Type.DOUBLE_ARRAY, [float(v) for v in values]
-                     ).to_parameter_msg()
-
-
-def burst_of_evaluations(node, ex, n: int, timeout=60.0) -> list:
-    """n EVALUATE calls sent at once (client QoS deep enough for every reply); the replies."""
-    from rclpy.qos import QoSProfile
-    client = node.create_client(Trigger, '/simulator/evaluate', qos_profile=QoSProfile(depth=n))
-    assert client.wait_for_service(10)
-    futures = [client.call_async(Trigger.Request()) for _ in range(n)]
-    rosutil.spin_until(ex, lambda: all(f.done() for f in futures), timeout)
-    return [f.result() for f in futures if f.done()]
-
-
-def simulator(env, log, name='simulator', extra=()):
-    return rosutil.start_node('mkm_ros.nodes.simulator', [
-        '--params-file', CONFIG, '-r', f'__node:={name}', '-p', 'real_time_factor:=0.0',
-        '-p', f"publish_clock:={'true' if name == 'simulator' else 'false'}", *extra], env, log)
-
-
-def optimizer(env, log, budget, sims, extra=(), mode='swarm'):
-    p, i = budget
-    return rosutil.start_node('mkm_ros.nodes.optimizer', [
-        '--params-file', CONFIG, '-p', f'pso.particles:={p}', '-p', f'pso.iterations:={i}',
-        '-p', f"simulators:=[{', '.join(repr(s) for s in sims)}]", '-p', f'mode:={mode}',
-        '-p', 'final_real_time_factor:=0.0', *extra], env, log)
-
-
-def in_process_fit(particles, iterations):
-    settings = load_settings(CONFIG, {'pso.particles': particles, 'pso.iterations': iterations})
-    problem = build_problem(settings, load_acd(None))
-    with warnings.catch_warnings():
-        warnings.simplefilter('ignore')  # parameters on their bounds: expected at tiny budgets
-        return problem, fit(problem, polish='none')  # the node has no polish yet (ros-nodes)
-
-
-def assert_same_fit(result: dict, reference):
-    """ROS fit == in-process fit: same best parameters, error within 1e-9 (single-set vs batch
-    simulation differ only in rounding)."""
-    assert result['parameters'].keys() == reference.parameters.keys()
-    for name, value in reference.parameters.items():
-        assert result['parameters'][name] == pytest.approx(value, rel=REL), name
-    assert result['error'] == pytest.approx(reference.error, rel=REL)
-    np.testing.assert_allclose(result['history'], reference.history, rtol=REL)
-    assert result['pso']['nfev'] == reference.pso.nfev
+from nodeutil import (CONFIG, REL, assert_same_fit, burst_of_evaluations, call, doubles,
+                      in_process_fit, optimizer, param, processes, ros_env, ros_node,
+                      simulator, strings)
 
 
 def test_fit_through_the_graph_equals_in_process_fit(tmp_path, monkeypatch):
@@ -162,6 +45,22 @@ def test_fit_through_the_graph_equals_in_process_fit(tmp_path, monkeypatch):
     assert result['metrics']['error'] == pytest.approx(result['error'], rel=REL)
     for key in ('error', 'parameters', 'pso', 'history', 'metrics', 'wall_time_s'):
         assert key in result  # the shape of `mkm fit --json`
+
+
+def optimizers_against_it(env, tmp_path, procs):
+    """Optimizers against /simulator: candidates it rejects (k above its range) count as an
+    infinite error; a different scenario is refused before any evaluation."""
+    rejected = optimizer(env, tmp_path / 'rejected.log', (2, 1), ['simulator'], [
+        '-p', 'bounds.k_min:=[2.0e12]', '-p', 'bounds.k_max:=[3.0e12]'])
+    mismatch = optimizer(env, tmp_path / 'mismatch.log', (2, 1), ['simulator'],
+                         ['-p', 'scenario.v0_mps:=10.0'])
+    procs += [rejected, mismatch]
+    assert rejected.wait(60) == 1 and mismatch.wait(60) == 1
+    text = (tmp_path / 'rejected.log').read_text()
+    assert "[WARN]" in text and 'rejected candidate' in text and 'infinite error' in text
+    assert '[ERROR]' in text and 'no candidate gave a finite error' in text
+    text = (tmp_path / 'mismatch.log').read_text()
+    assert '[ERROR]' in text and 'scenario.v0_mps' in text and 'same params file' in text
 
 
 def test_simulator_rejects_bad_parameters_and_keeps_its_values(tmp_path, monkeypatch):
@@ -221,25 +120,13 @@ def test_simulator_rejects_bad_parameters_and_keeps_its_values(tmp_path, monkeyp
             assert reply.result.successful, reply.result.reason
             reply = call(ex, evaluate, Trigger.Request())
             burst = burst_of_evaluations(node, ex, 1000)
-            # optimizers against this simulator: candidates it rejects (k above its range)
-            # count as infinite error; a different scenario is refused before any evaluation
-            rejected = optimizer(env, tmp_path / 'rejected.log', (2, 1), ['simulator'], [
-                '-p', 'bounds.k_min:=[2.0e12]', '-p', 'bounds.k_max:=[3.0e12]'])
-            mismatch = optimizer(env, tmp_path / 'mismatch.log', (2, 1), ['simulator'],
-                                 ['-p', 'scenario.v0_mps:=10.0'])
-            procs += [rejected, mismatch]
-            assert rejected.wait(60) == 1 and mismatch.wait(60) == 1
+            optimizers_against_it(env, tmp_path, procs)
         assert reply.success
         # a burst of 1000 calls: every call answered, the excess with a clear "busy"
         assert len(burst) == 1000, len(burst)
         busy = [json.loads(r.message) for r in burst if not r.success]
         assert busy and all(b.get('busy') and b['error'].startswith('busy:') for b in busy)
         assert sum(r.success for r in burst) >= 1
-        text = (tmp_path / 'rejected.log').read_text()
-        assert "[WARN]" in text and 'rejected candidate' in text and 'infinite error' in text
-        assert '[ERROR]' in text and 'no candidate gave a finite error' in text
-        text = (tmp_path / 'mismatch.log').read_text()
-        assert '[ERROR]' in text and 'scenario.v0_mps' in text and 'same params file' in text
         got = json.loads(reply.message)
         x = problem.x_init.copy()
         x[0] = 33270.0
@@ -319,61 +206,6 @@ def test_fit_survives_a_killed_simulator(tmp_path, monkeypatch):
     assert_same_fit(result, reference)  # which simulator evaluated a candidate does not matter
 
 
-def test_bench_end_to_end(tmp_path, monkeypatch):
-    from rosbags.rosbag2 import Reader
-    from rosbags.typesys import Stores, get_typestore
-
-    from mkm_ros.logging.reader import read_metadata
-    domain, env = ros_env(4, monkeypatch)
-    out = tmp_path / 'run'
-    proc = subprocess.run(
-        [sys.executable, '-m', 'mkm_ros.nodes.bench', '--particles', '4', '--iterations', '3',
-         '--out', str(out), '--domain-id', str(domain), '--real-time-factor', '1'],
-        env=env, cwd=rosutil.REPO, capture_output=True, text=True, timeout=150,
-        start_new_session=True)
-    assert proc.returncode == 0, proc.stdout[-3000:] + proc.stderr[-3000:]
-    result = json.loads((out / 'result.json').read_text())
-    assert 'bench summary' in proc.stdout and f"{result['error']:.4f}" in proc.stdout
-    for png in ('fit_acceleration.png', 'fit_deformation.png', 'fit_convergence.png'):
-        assert (out / png).stat().st_size > 0
-    mcap, = out.glob('*.mcap')
-    assert str(mcap) in proc.stdout
-    problem, reference = in_process_fit(4, 3)
-    assert_same_fit(result, reference)
-    n = problem.scenario.n_samples
-    store = get_typestore(Stores.ROS2_KILTED)
-    with Reader(mcap) as bag:
-        conns = {c.topic: c for c in bag.connections}
-        assert conns['/simulator/mass_states'].msgtype == 'sensor_msgs/msg/JointState'
-        assert conns['/clock'].msgtype == 'rosgraph_msgs/msg/Clock'
-        assert conns['/simulator/run_event'].msgtype == 'std_msgs/msg/String'
-        assert conns['/optimizer/result'].msgtype == 'std_msgs/msg/String'
-        assert conns['/simulator/mass_states'].msgcount == n  # the final run's samples only
-        assert conns['/clock'].msgcount == n
-        assert conns['/optimizer/progress'].msgcount == 4  # iterations 0..3
-        states = [(t, store.deserialize_cdr(raw, c.msgtype)) for c, t, raw in
-                  bag.messages(connections=[conns['/simulator/mass_states']])]
-        events = [json.loads(store.deserialize_cdr(raw, c.msgtype).data) for c, _, raw in
-                  bag.messages(connections=[conns['/simulator/run_event']])]
-    assert [e['event'] for e in events] == ['start', 'end']
-    assert events[0]['kind'] == 'final' and events[0]['run_id'] == result['ros']['final_run_id']
-    # one bench id on every payload; one naming of the masses, m1 (body) .. m7 (front)
-    assert result['bench_id'].startswith('bench_')
-    assert {e['bench_id'] for e in events} == {result['bench_id']}
-    assert events[0]['mass_names'] == list(states[0][1].name) == [f'm{i}' for i in range(1, 8)]
-    assert events[0]['parameters'] == result['parameters']
-    # the recorded final run is the core's response of the best parameters
-    best = problem.simulate(problem.vector(result['parameters']))
-    body = np.array([m.effort[0] for _, m in states])
-    np.testing.assert_array_equal(body, best.body_accel_mps2[0])
-    stamps = np.array([m.header.stamp.sec + m.header.stamp.nanosec * 1e-9 for _, m in states])
-    np.testing.assert_allclose(np.diff(stamps), problem.scenario.dt_s, atol=1e-9)
-    span = (states[-1][0] - states[0][0]) * 1e-9  # receive times: paced at real time
-    assert 0.9 * problem.scenario.duration_s <= span < 3 * problem.scenario.duration_s
-    meta = read_metadata(mcap)
-    assert f"mkm_ros.run.{events[0]['run_id']}" in meta and 'rosbag2' in meta
-
-
 def test_simulator_with_effects_is_the_diagnosis_model(tmp_path, monkeypatch):
     domain, env = ros_env(5, monkeypatch)
     problem = build_problem(load_settings(CONFIG), load_acd(None))
@@ -394,7 +226,7 @@ def test_simulator_with_effects_is_the_diagnosis_model(tmp_path, monkeypatch):
             evaluate_srv = node.create_client(Trigger, '/simulator/evaluate')
             cases = [('effects', ['no_such_effect'], "effects: unknown effect 'no_such_effect'"),
                      ('effect_params', [5.0, 2.0], 'plastic_unloading.unload_ratio'),
-                     ('effect_params', [500.0], 'outside [1, 400]'),
+                     ('effect_params', [60.0], 'outside [1, 50]'),
                      ('filter_cfc', 61, 'filter_cfc'),
                      ('filter_cfc', 180, 'too low for CFC 180')]
             reply = call(ex, set_one, SetParameters.Request(
@@ -436,83 +268,3 @@ def test_simulator_with_effects_is_the_diagnosis_model(tmp_path, monkeypatch):
     assert '[ERROR]' in text and 'effects is' in text and 'linear chain' in text
     lines = (tmp_path / 'bad.log').read_text().strip().splitlines()
     assert len(lines) == 1 and '[ERROR]' in lines[0] and 'no_such_effect' in lines[0], lines
-
-
-def test_bench_diagnose_end_to_end(tmp_path, monkeypatch):
-    from rosbags.rosbag2 import Reader
-    from rosbags.typesys import Stores, get_typestore
-
-    from mkm_ros.logging.runs import read_runs
-    domain, env = ros_env(6, monkeypatch)
-    out = tmp_path / 'run'
-    proc = subprocess.run(
-        [sys.executable, '-m', 'mkm_ros.nodes.bench', '--particles', '6', '--iterations', '4',
-         '--out', str(out), '--domain-id', str(domain), '--real-time-factor', '1',
-         '--diagnose'],
-        env=env, cwd=rosutil.REPO, capture_output=True, text=True, timeout=240,
-        start_new_session=True)
-    assert proc.returncode == 0, proc.stdout[-3000:] + proc.stderr[-3000:]
-    result = json.loads((out / 'result.json').read_text())
-    diag = json.loads((out / 'diagnosis.json').read_text())
-    compared = json.loads((out / 'compare.json').read_text())
-    assert result['diagnosis'] == diag
-    for name in ('diagnosis.md', 'diagnosis_residual.png', 'diagnosis_candidates.png',
-                 'compare_acceleration.png'):
-        assert (out / name).stat().st_size > 0, name
-    # the same fit and diagnosis in this process
-    problem, reference = in_process_fit(6, 4)
-    assert_same_fit(result, reference)
-    with warnings.catch_warnings():
-        warnings.simplefilter('ignore')
-        here = run_diagnosis(problem, baseline=reference)
-    cfc = None  # the objective filters the model like the data: runs stream unfiltered
-    linear = fx.ExtendedModel(problem, (), DEFAULT_SUBSTEPS, cfc)
-    before = evaluate(problem, linear.simulate(here.baseline_x))['error']
-    after = here.to_json()['extended']['error']
-    assert diag['identified_effects'] == here.identified_effects
-    assert diag['extended']['error'] == pytest.approx(after, rel=REL)
-    # the recording: final, baseline, extended, every sample
-    n = problem.scenario.n_samples
-    store = get_typestore(Stores.ROS2_KILTED)
-    mcap, = out.glob('*.mcap')
-    with Reader(mcap) as bag:
-        conns = {c.topic: c for c in bag.connections}
-        assert conns['/simulator/mass_states'].msgcount == 3 * n
-        events = [json.loads(store.deserialize_cdr(raw, c.msgtype).data) for c, _, raw in
-                  bag.messages(connections=[conns['/simulator/run_event']])]
-        results = [json.loads(store.deserialize_cdr(raw, c.msgtype).data) for c, _, raw in
-                   bag.messages(connections=[conns['/optimizer/result']])]
-    assert [(e['kind'], e['event']) for e in events] == [
-        (k, w) for k in ('final', 'baseline', 'extended') for w in ('start', 'end')]
-    assert all(e['filter_cfc'] == (cfc or 0) for e in events[2:])
-    start = {e['kind']: e for e in events if e['event'] == 'start'}
-    assert start['baseline']['effects'] == [] and start['final']['filter_cfc'] == 0
-    assert start['extended']['effects'] == here.identified_effects
-    for name, values in here.effect_params().items():
-        for p, v in values.items():
-            assert start['extended']['parameters'][f'{name}.{p}'] == pytest.approx(v, rel=REL)
-    assert results[-1]['diagnosis']['status'] == diag['status']
-    runs = {r.kind: r for r in read_runs(mcap, 'simulator')}
-    assert sorted(runs) == ['baseline', 'extended', 'final']
-    for kind in ('baseline', 'extended'):
-        r = runs[kind]
-        assert r.run_id == diag['ros']['runs'][kind]['run_id']
-        assert len(r.t_s) == n and r.end['complete'] and r.end['samples_sent'] == n
-    # the streamed extended run is the diagnosis model of the parameters it was given
-    ros_ext = diag['ros']['runs']['extended']
-    model = fx.ExtendedModel(problem, tuple(fx.get(e) for e in ros_ext['effects']),
-                             DEFAULT_SUBSTEPS, cfc)
-    kc = problem.vector({k: v for k, v in ros_ext['parameters'].items() if '.' not in k})
-    split = dict(zip(ros_ext['effects'], np.split(np.array(ros_ext['effect_params']), np.cumsum(
-        [fx.get(e).n_params for e in ros_ext['effects']])[:-1]))) if ros_ext['effects'] else {}
-    sim = model.simulate(model.vector(kc, split))
-    np.testing.assert_array_equal(runs['extended'].a[:, 0], sim.body_accel_mps2[0])
-    # mkm compare of the MCAP: before and after, as the diagnosis scored them
-    errors = {r['kind']: r['metrics']['error'] for r in compared['runs']}
-    assert errors['baseline'] == pytest.approx(before, rel=REL)
-    assert errors['extended'] == pytest.approx(after, rel=REL)
-    assert errors['final'] == pytest.approx(result['error'], rel=REL)
-    assert diag['ros']['runs']['baseline']['error'] == pytest.approx(before, rel=REL)
-    assert f"baseline {errors['baseline']:.4f} m/s² -> extended {errors['extended']:.4f}" \
-        in proc.stdout
-    assert f"diagnosis: {diag['status']}" in proc.stdout

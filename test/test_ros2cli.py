@@ -19,6 +19,7 @@ import pytest
 
 import rosutil
 from mkm_ros.config import default_config_path
+from nodeutil import assert_same_fit, in_process_fit
 
 ROS2 = Path(sys.executable).parent / 'ros2'
 INSTALL = rosutil.REPO / 'install' / 'mkm_ros'
@@ -79,7 +80,6 @@ def stop_all(procs):
 
 
 def test_run_param_dump_reload_optimizer_and_topic_hz(tmp_path):
-    from test_nodes import assert_same_fit, in_process_fit
     procs = []
     try:
         sim = start(['run', 'mkm_ros', 'simulator', '--ros-args', '--params-file', CONFIG],
@@ -169,7 +169,6 @@ def test_launch_two_benches_on_one_domain(tmp_path):
     each result equal to the in-process fit, each recording its own bench's only."""
     from rosbags.rosbag2 import Reader
     from rosbags.typesys import Stores, get_typestore
-    from test_nodes import assert_same_fit, in_process_fit
 
     benches = {'a': 1, 'b': 2}
     procs = {}
