@@ -224,9 +224,10 @@ def test_simulator_with_effects_is_the_diagnosis_model(tmp_path, monkeypatch):
                                          '/simulator/set_parameters_atomically')
             get = node.create_client(GetParameters, '/simulator/get_parameters')
             evaluate_srv = node.create_client(Trigger, '/simulator/evaluate')
+            top = float(fx.get('plastic_unloading').upper[0])  # the library's own bound
             cases = [('effects', ['no_such_effect'], "effects: unknown effect 'no_such_effect'"),
                      ('effect_params', [5.0, 2.0], 'plastic_unloading.unload_ratio'),
-                     ('effect_params', [60.0], 'outside [1, 50]'),
+                     ('effect_params', [2 * top], f'outside [1, {top:g}]'),
                      ('filter_cfc', 61, 'filter_cfc'),
                      ('filter_cfc', 180, 'too low for CFC 180')]
             reply = call(ex, set_one, SetParameters.Request(
