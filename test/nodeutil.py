@@ -128,4 +128,7 @@ def assert_same_fit(result: dict, reference):
         assert result['parameters'][name] == pytest.approx(value, rel=REL), name
     assert result['error'] == pytest.approx(reference.error, rel=REL)
     np.testing.assert_allclose(result['history'], reference.history, rtol=REL)
+    assert result['pso_error'] == pytest.approx(reference.pso_error, rel=REL)
+    for name, value in reference.pso_parameters.items():
+        assert result['pso_parameters'][name] == pytest.approx(value, rel=REL), name
     assert result['pso']['nfev'] == reference.pso.nfev

@@ -38,7 +38,7 @@ from mkm_ros.config import SCHEMA, load_settings
 from mkm_ros.data.load import input_files, load_acd
 from mkm_ros.diagnosis.pipeline import DEFAULT_SUBSTEPS
 from mkm_ros.errors import InputError
-from mkm_ros.fitting.fit import FitResult, evaluate
+from mkm_ros.fitting.fit import FitResult, evaluate, identify_fit, polish_result
 from mkm_ros.fitting.problem import build_problem
 from mkm_ros.fitting.pso import Swarm
 from mkm_ros.nodes import interface as api
@@ -240,16 +240,24 @@ class Optimizer(Node):
         result = swarm.result()
         if not result.success:
             raise FitFailed('no candidate gave a finite error (all unstable or rejected)')
-        best = p.simulate(result.x)  # the core's response, as `mkm fit` reports it
-        final = self._finish(p.parameters(result.x), best)
+        x, err, pol, ident = result.x, float(result.fun), None, None
+        if p.polish.method == 'lsq':  # as `mkm fit`: least squares from the swarm's best
+            pol = polish_result(p, result)
+            x, err = pol.x, pol.fun
+            ident = identify_fit(p, pol)
+            self.get_logger().info(f'polish: {result.fun:.4f} -> {err:.4f} m/s²')
+        total = time.perf_counter() - start
+        best = p.simulate(x)  # the core's response, as `mkm fit` reports it
+        final = self._finish(p.parameters(x), best)
         metrics = evaluate(p, best)
-        on_bound = [str(n) for n in result.on_bound]
+        on_bound = [n for n, b in zip(p.names, p.space.on_bound(x)) if b]
         for name in on_bound:
             self.get_logger().warning(f'{name} ended on its search bound '
-                                      f'({p.parameters(result.x)[name]:.6g}); widen bounds or '
+                                      f'({p.parameters(x)[name]:.6g}); widen bounds or '
                                       'treat it as not identified by the data')
-        fr = FitResult(float(result.fun), p.parameters(result.x), result, metrics, wall,
-                       best, on_bound, list(p.notes))
+        fr = FitResult(err, p.parameters(x), result, metrics, total, best, on_bound,
+                       list(p.notes), float(result.fun), p.parameters(result.x), pol, wall,
+                       ident)
         ros = {'bench_id': self.bench_id, 'mode': self.mode, 'simulators': self.sim_names,
                'evaluations': {r.name: r.evaluations for r in self.remotes},
                'timeouts': {r.name: r.timeouts for r in self.remotes},
