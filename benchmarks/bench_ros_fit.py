@@ -7,8 +7,9 @@ For each run MODE:N, starts N simulator processes (bundled NHTSA config, Np = 40
 and runs the optimizer process in that mode --repeat times (final run as fast as possible;
 particle mode once: it is the slow baseline). swarm: one SetParametersAtomically of the batch.*
 arrays and one EVALUATE_BATCH per simulator and iteration; particle: one set and one EVALUATE
-per candidate. Reports the fit wall time (PSO loop, `wall_time_s` of the result), the time per
-evaluation, the optimizer process wall time (start-up and final run included), and beside them
+per candidate. Reports the PSO wall time through the graph (`pso_wall_time_s` of the result),
+the whole fit (`wall_time_s`: the PSO, then the polish of `mkm fit`, in the optimizer), the time
+per evaluation, the optimizer process wall time (start-up and final run included), and beside them
 the in-process mkm_ros.fitting.fit.fit wall time measured in the same run, with the ratios;
 medians over the repeats. Checks every ROS result against the in-process one (same
 parameters, error within 1e-9). Target: swarm mode with one simulator <= 3 s.
@@ -51,7 +52,7 @@ def in_process(repeat: int):
         warnings.simplefilter('ignore')  # on-bound parameters: reported by the fit itself
         for _ in range(repeat):
             result = fit(problem)
-            walls.append(result.wall_time_s)
+            walls.append((result.pso_wall_time_s, result.wall_time_s))
     return problem, result, walls
 
 
@@ -59,7 +60,8 @@ def same(ros: dict, ref) -> bool:
     return (ros['parameters'].keys() == ref.parameters.keys()
             and all(abs(ros['parameters'][n] - v) <= 1e-9 * abs(v)
                     for n, v in ref.parameters.items())
-            and abs(ros['error'] - ref.error) <= 1e-9 * ref.error)
+            and abs(ros['error'] - ref.error) <= 1e-9 * ref.error
+            and abs(ros['pso_error'] - ref.pso_error) <= 1e-9 * ref.pso_error)
 
 
 def ros_fit(mode: str, n: int, repeat: int, env: dict, tmp: Path, ref) -> dict:
@@ -84,14 +86,15 @@ def ros_fit(mode: str, n: int, repeat: int, env: dict, tmp: Path, ref) -> dict:
             if code != 0:
                 raise SystemExit(f'optimizer failed ({code}); see {log}')
             res = json.loads(out.read_text())
-            rows.append((res['wall_time_s'], res['ros']['time_per_evaluation_s'], total,
-                         same(res, ref)))
+            rows.append((res['pso_wall_time_s'], res['ros']['time_per_evaluation_s'], total,
+                         same(res, ref), res['wall_time_s']))
     finally:
         for s in sims:
             stop(s)
-    fit_s, per_eval, total, ok = (np.array([r[i] for r in rows]) for i in range(4))
+    fit_s, per_eval, total, ok, whole = (np.array([r[i] for r in rows]) for i in range(5))
     return {'fit_s': fit_s, 'per_eval_s': float(np.median(per_eval)),
-            'process_s': float(np.median(total)), 'same': bool(ok.all())}
+            'process_s': float(np.median(total)), 'same': bool(ok.all()),
+            'whole_s': float(np.median(whole))}
 
 
 def main() -> int:
@@ -109,11 +112,13 @@ def main() -> int:
     tmp = Path(tempfile.mkdtemp(prefix='bench_ros_fit_'))
     problem, ref, ref_walls = in_process(args.repeat)
     p = problem.pso
-    inproc = float(np.median(ref_walls))
+    inproc = float(np.median([w[0] for w in ref_walls]))
     print(f'budget Np={p.particles} x Ni={p.iterations} ({p.particles * (p.iterations + 1)} '
           f'evaluations), bundled NHTSA 10146, {os.cpu_count()} CPUs')
-    print(f'in-process fit: median {inproc:.2f} s '
-          f'(runs {", ".join(f"{w:.2f}" for w in ref_walls)}), error {ref.error:.6f} m/s²')
+    print(f'in-process fit: PSO median {inproc:.2f} s (runs '
+          f'{", ".join(f"{w[0]:.2f}" for w in ref_walls)}), with the polish '
+          f'{np.median([w[1] for w in ref_walls]):.2f} s; error {ref.pso_error:.6f} m/s² (PSO) '
+          f'-> {ref.error:.6f} m/s² (polished)')
     results = {}
     for run in args.runs:
         mode, n = run.split(':')
@@ -122,10 +127,11 @@ def main() -> int:
         fit_s = float(np.median(r['fit_s']))
         target = (f"; target <= 3 s: {'met' if fit_s <= 3 else 'NOT met'}"
                   if run == 'swarm:1' else '')
-        print(f'{mode} mode, {n} simulator(s): fit median {fit_s:.2f} s (runs '
+        print(f'{mode} mode, {n} simulator(s): PSO through the graph median {fit_s:.2f} s (runs '
               f'{", ".join(f"{w:.2f}" for w in r["fit_s"])}), {r["per_eval_s"] * 1e3:.3f} ms per '
-              f'evaluation, optimizer process {r["process_s"]:.2f} s; {fit_s / inproc:.1f}x the '
-              f"in-process fit; same result as in-process: {r['same']}{target}")
+              f'evaluation, with the polish {r["whole_s"]:.2f} s, optimizer process '
+              f'{r["process_s"]:.2f} s; {fit_s / inproc:.1f}x the in-process PSO; same result '
+              f"as in-process: {r['same']}{target}")
     if 'swarm:1' in results and 'particle:1' in results:
         ratio = (np.median(results['particle:1']['fit_s'])
                  / np.median(results['swarm:1']['fit_s']))
