@@ -5,9 +5,11 @@
 
 Each iteration's swarm is evaluated on the simulators (remotes.py): in ``swarm`` mode (default)
 one SetParametersAtomically of the batch.* array parameters and one EVALUATE_BATCH per
-simulator and iteration, in ``particle`` mode one set and one EVALUATE per candidate, scored
-here. Both use the objective of `mkm fit` on the problem built from the same parameters
-(build_problem), so the result equals `mkm fit` with the same seed, bit for bit.
+simulator and iteration, in ``particle`` mode one set and one EVALUATE per candidate. Both are
+scored by the simulator with the objective of `mkm fit` on the problem built from the same
+parameters (build_problem). The swarm's result is then polished in this process as `mkm fit`
+polishes it (fitting.fit.polish_result, identify_fit), so both figures (PSO, polished) equal
+`mkm fit` with the same seed, bit for bit.
 
 Every parameter is read-only: a fit reads them once, so none may change (and lie) mid-fit. The
 optimizer uses only the simulators named in ``simulators``, of its own ``bench_id``; with
