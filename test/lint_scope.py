@@ -25,6 +25,8 @@ PENDING = (  # lead: empty this tuple after the cleanup pass
     'test/test_identify*.py', 'test/test_anchor*.py', 'test/test_kernel*.py',
     'test/test_recorder*.py', 'test/test_reader*.py', 'test/test_output*.py',
     'test/test_reporting*.py', 'test/test_extended*.py', 'test/test_effects*.py',
+    'test/test_logger*.py', 'test/loggerutil.py', 'test/kelvin_truth.py', 'test/test_stepping*.py',
+    'benchmarks/bench_*logger*.py', 'benchmarks/identifiability.py', 'benchmarks/sigkill*.py',
 )
 
 

@@ -88,8 +88,6 @@ SERVICE_QOS = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=SERVICE_DEPTH,
 
 BENCH_ID_CHARS = frozenset('abcdefghijklmnopqrstuvwxyzABCDEFGHIJKLMNOPQRSTUVWXYZ0123456789_')
 
-BENCH_ID_CHARS = frozenset('abcdefghijklmnopqrstuvwxyzABCDEFGHIJKLMNOPQRSTUVWXYZ0123456789_')
-
 
 def check_bench_id(value: str) -> str:
     """'' or 1..64 of [A-Za-z0-9_] (usable as a ROS namespace too); InputError otherwise."""
@@ -101,13 +99,6 @@ def check_bench_id(value: str) -> str:
 def mass_names(n: int) -> list[str]:
     """Mass names on every topic: m1 (body, rear) .. mN (front)."""
     return [f'm{i}' for i in range(1, n + 1)]
-
-
-def check_bench_id(value: str) -> str:
-    """'' or 1..64 of [A-Za-z0-9_] (usable as a ROS namespace too); InputError otherwise."""
-    if value and (len(value) > 64 or not set(value) <= BENCH_ID_CHARS):
-        raise InputError(f"bench_id: use 1..64 letters, digits or '_' (got {value!r})")
-    return value
 
 
 def batch_digest(X) -> str:
