@@ -199,6 +199,7 @@ def test_launch_two_benches_on_one_domain(tmp_path):
                 f'/{ns}/optimizer/progress', f'/{ns}/optimizer/best_error',
                 f'/{ns}/optimizer/result'}
             assert conns[f'/{ns}/simulator/mass_states'].msgcount == 300
+            assert conns['/clock'].msgcount == 300  # its own first simulator's clock only
             assert conns[f'/{ns}/optimizer/progress'].msgcount == 81
             payloads = [json.loads(store.deserialize_cdr(raw, c.msgtype).data)
                         for c, _, raw in bag.messages(connections=[
