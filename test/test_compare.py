@@ -121,6 +121,8 @@ def test_compare_never_mixes_two_benches(tmp_path, capsys):
     res = json.loads(out.read_text())
     assert [(r['run_id'], r['bench_id']) for r in res['runs']] == [('b1', 'bench_b')]
     ref = evaluate(problem, problem.simulate(other))
+    # to rounding: the kernel's compiled and NumPy paths agree to the last bits, and which one a
+    # process takes depends on what it imported before (seen with test_bench.py first)
     assert res['runs'][0]['metrics']['error'] == pytest.approx(ref['error'], rel=1e-12)
     assert main(['compare', str(mcap), '--bench', 'bench_c']) == 2
     assert 'run of bench bench_c' in one_error_line(capsys)
