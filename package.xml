@@ -24,7 +24,8 @@
   <exec_depend>python3-matplotlib</exec_depend>
   <exec_depend>python3-yaml</exec_depend>
   <!-- pip-only, no rosdep key exists: mcap, zstandard (MCAP recording), dask, distributed
-       (mkm study / campaign), rosbags (MCAP decoding). They are pinned in requirements.txt:
+       (mkm study / campaign), rosbags (MCAP decoding), pysindy (the diagnosis' discovery).
+       They are pinned in requirements.txt:
        `pip install -r requirements.txt` (scripts/setup.sh does it in .venv). -->
 
   <test_depend>ament_flake8</test_depend>

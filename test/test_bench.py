@@ -8,8 +8,8 @@ import numpy as np
 import pytest
 
 import rosutil
-from mkm_ros.diagnosis import effects as fx
-from mkm_ros.diagnosis.pipeline import DEFAULT_SUBSTEPS, data_cfc, run_diagnosis
+from mkm_ros import diagnosis as fx
+from mkm_ros.diagnosis import DEFAULT_SUBSTEPS, run_diagnosis
 from mkm_ros.fitting.fit import evaluate
 from nodeutil import REL, assert_same_fit, in_process_fit, ros_env
 
@@ -96,7 +96,7 @@ def test_bench_diagnose_end_to_end(tmp_path, monkeypatch):
     with warnings.catch_warnings():
         warnings.simplefilter('ignore')
         here = run_diagnosis(problem, baseline=reference)
-    cfc = data_cfc(problem)
+    cfc = None  # the objective filters the model like the data: runs stream unfiltered
     linear = fx.ExtendedModel(problem, (), DEFAULT_SUBSTEPS, cfc)
     before = evaluate(problem, linear.simulate(here.baseline_x))['error']
     after = here.to_json()['extended']['error']
@@ -121,8 +121,7 @@ def test_bench_diagnose_end_to_end(tmp_path, monkeypatch):
     assert start['extended']['effects'] == here.identified_effects
     for name, values in here.effect_params().items():
         for p, v in values.items():
-            assert start['extended']['parameters'][f'{name}.{p}'] == pytest.approx(
-                v['value'], rel=REL)
+            assert start['extended']['parameters'][f'{name}.{p}'] == pytest.approx(v, rel=REL)
     assert results[-1]['diagnosis']['status'] == diag['status']
     runs = {r.kind: r for r in read_runs(mcap, 'simulator')}
     assert sorted(runs) == ['baseline', 'extended', 'final']

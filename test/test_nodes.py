@@ -13,8 +13,8 @@ from std_srvs.srv import Trigger
 import rosutil
 from mkm_ros.config import load_settings
 from mkm_ros.data.load import load_acd
-from mkm_ros.diagnosis import effects as fx
-from mkm_ros.diagnosis.pipeline import DEFAULT_SUBSTEPS
+from mkm_ros import diagnosis as fx
+from mkm_ros.diagnosis import DEFAULT_SUBSTEPS
 from mkm_ros.fitting.problem import build_problem
 from nodeutil import (CONFIG, REL, assert_same_fit, burst_of_evaluations, call, doubles,
                       in_process_fit, optimizer, param, processes, ros_env, ros_node,

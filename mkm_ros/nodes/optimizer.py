@@ -38,7 +38,7 @@ from std_srvs.srv import Trigger
 
 from mkm_ros.config import SCHEMA, load_settings
 from mkm_ros.data.load import input_files, load_acd
-from mkm_ros.diagnosis.pipeline import DEFAULT_SUBSTEPS
+from mkm_ros.diagnosis import DEFAULT_SUBSTEPS
 from mkm_ros.errors import InputError
 from mkm_ros.fitting.fit import FitResult, evaluate, identify_fit, polish_result
 from mkm_ros.fitting.problem import build_problem

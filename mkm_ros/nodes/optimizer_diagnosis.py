@@ -6,9 +6,10 @@ candidate evaluations use the core's batch simulation, not the graph), the verdi
 and the first simulator streams two runs at final_real_time_factor: kind 'baseline' (the fitted
 k and c, linear chain) and kind 'extended' (the diagnosis' extended model: its k, c and
 identified effects through the simulator's effects / effect_params; with none identified, the
-linear reference it judged the effects against). Both use the diagnosis' model filter
-(simulator filter_cfc := data_cfc(problem)), so they are the responses the diagnosis scored and
-`mkm compare` on the recording shows before and after on the same footing. The simulator is
+linear reference it judged the effects against). Both stream unfiltered (simulator filter_cfc
+0): the objective filters the model like the data channel, so they are the responses the
+diagnosis scored and `mkm compare` on the recording shows before and after on the same
+footing. The simulator is
 then left with the fitted k and c and no effects. RESULT carries the diagnosis JSON (`mkm
 diagnose --json`) under 'diagnosis', with a 'ros' section naming the runs and their errors.
 """
@@ -19,11 +20,12 @@ from dataclasses import replace
 import numpy as np
 from rclpy.parameter import Parameter
 
-from mkm_ros.diagnosis import effects as fx
-from mkm_ros.diagnosis.pipeline import data_cfc, run_diagnosis, summary_lines, write_report
+from mkm_ros import diagnosis as fx
+from mkm_ros.diagnosis import run_diagnosis
 from mkm_ros.fitting.fit import evaluate
 from mkm_ros.nodes.optimizer import check_same
 from mkm_ros.nodes.remotes import FitFailed, doubles
+from mkm_ros.reporting.diagnosis import summary_lines, write_report
 
 SAME_RUN_REL = 1e-6  # a streamed diagnosis run whose error differs more is warned about
 T = Parameter.Type
@@ -50,7 +52,7 @@ def diagnose(node, result):
     if node.diagnosis_report:
         for f in write_report(diag, node.diagnosis_report):
             log.info(f'wrote {f}')
-    cfc = data_cfc(p) or 0
+    cfc = 0  # the objective filters the model like the data: the runs stream unfiltered
     r = node.first_live('diagnosis runs')
     n_base = 2 * p.chain.n_elements
     ext_x = diag.extended_x

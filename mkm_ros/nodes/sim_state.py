@@ -17,7 +17,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from mkm_ros.config import load_settings
-from mkm_ros.diagnosis import effects as fx
+from mkm_ros import diagnosis as fx
 from mkm_ros.errors import InputError
 from mkm_ros.fitting.problem import FitProblem, build_problem
 from mkm_ros.signals.cfc import CFC_CLASSES, cfc_filter

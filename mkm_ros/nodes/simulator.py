@@ -53,7 +53,7 @@ from std_srvs.srv import Trigger
 from mkm_ros import __version__
 from mkm_ros.config import SCHEMA, c_name, k_name, load_settings
 from mkm_ros.data.load import load_acd
-from mkm_ros.diagnosis.pipeline import DEFAULT_SUBSTEPS
+from mkm_ros.diagnosis import DEFAULT_SUBSTEPS
 from mkm_ros.errors import InputError
 from mkm_ros.nodes import interface as api
 from mkm_ros.nodes import params as P
