@@ -37,7 +37,7 @@ from pathlib import Path
 import yaml
 
 import mkm_ros
-from mkm_ros.config import default_config_path, load_settings, parse_value
+from mkm_ros.config import default_config_path, load_settings, parse_overrides
 from mkm_ros.data.load import load_acd
 from mkm_ros.errors import InputError
 from mkm_ros.fitting.problem import build_problem
@@ -91,12 +91,7 @@ def bench_overrides(args) -> dict:
     --set NAME=VALUE as `mkm` reads them and the PSO flags, with the crash-data path made
     absolute.
     """
-    out = {}
-    for item in args.set:
-        if '=' not in item:
-            raise InputError(f"--set: expected NAME=VALUE (got '{item}')")
-        name, value = item.split('=', 1)
-        out[name.strip()] = parse_value(value)
+    out = parse_overrides(args.set)
     for opt, name in (('particles', 'pso.particles'), ('iterations', 'pso.iterations'),
                       ('seed', 'pso.seed')):
         if getattr(args, opt) is not None:
@@ -254,8 +249,9 @@ def compare_recording(out: Path, mcap: Path, config: Path, overrides: dict) -> d
     for name, value in overrides.items():  # JSON is YAML: --set parses it back
         argv += ['--set', f'{name}={json.dumps(value)}']
     log = out / 'compare.log'
+    env = source_env()
     with open(log, 'w') as fh:  # a process of its own, as the nodes: a front calls no front
-        status = subprocess.run(argv, stdout=fh, stderr=subprocess.STDOUT,
+        status = subprocess.run(argv, stdout=fh, stderr=subprocess.STDOUT, env=env,
                                 stdin=subprocess.DEVNULL).returncode
     if status != 0:
         tail = log.read_text(errors='replace').strip().splitlines()[-1:]
@@ -290,15 +286,20 @@ def bench_env(domain_id: int | None) -> dict:
     The chosen domain (--domain-id, else ROS_DOMAIN_ID, else one of the bench's own), discovery
     on this machine unless the user chose a range.
     """
-    env = dict(os.environ)
+    env = source_env()
     if domain_id is None:
         domain_id = int(env.get('ROS_DOMAIN_ID') or 50 + os.getpid() % 50)
     env['ROS_DOMAIN_ID'] = str(domain_id)
     env.setdefault('ROS_AUTOMATIC_DISCOVERY_RANGE', 'LOCALHOST')
     env.pop('ROS_LOCALHOST_ONLY', None)  # deprecated, conflicts with the range
+    return env
+
+
+def source_env() -> dict:
+    """Return this environment with the package's source importable first, output unbuffered."""
+    env = dict(os.environ, PYTHONUNBUFFERED='1')
     src = str(Path(mkm_ros.__file__).resolve().parent.parent)
     env['PYTHONPATH'] = src + (os.pathsep + env['PYTHONPATH'] if env.get('PYTHONPATH') else '')
-    env['PYTHONUNBUFFERED'] = '1'
     return env
 
 

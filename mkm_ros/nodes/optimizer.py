@@ -26,7 +26,6 @@ from __future__ import annotations
 import json
 import time
 
-import numpy as np
 import rclpy
 from rclpy.duration import Duration
 from rclpy.exceptions import ParameterException
@@ -45,7 +44,9 @@ from mkm_ros.fitting.problem import build_problem
 from mkm_ros.fitting.pso import Swarm
 from mkm_ros.nodes import interface as api
 from mkm_ros.nodes import params as P
-from mkm_ros.nodes.remotes import MODES, Evaluator, FitFailed, Remote, Response, doubles
+from mkm_ros.nodes.optimizer_diagnosis import diagnose
+from mkm_ros.nodes.remotes import (MODES, Evaluator, FitFailed, Remote, Response, check_same,
+                                   doubles)
 from mkm_ros.nodes.simulator import schema_names
 from mkm_ros.reporting.output import check_output, write_json
 from mkm_ros.reporting.summary import fit_summary_lines
@@ -59,13 +60,6 @@ def node_fqn(name: str, namespace: str) -> str:
     if name.startswith('/'):
         return name
     return namespace.rstrip('/') + '/' + name
-
-
-def check_same(r: Remote, response: Response, core, what: str, log) -> None:
-    """Warn when a simulator's response differs from the core's SimResult ``core``."""
-    if not np.array_equal(response.body_accel_mps2, core.body_accel_mps2[0]):
-        log.warning(f"simulator '{r.name}': its response of {what} differs from this "
-                    "process's (another version of the package there?)")
 
 
 class Optimizer(Node):
@@ -361,7 +355,6 @@ def main(args=None):
                 result, ros = node.fit()
                 body = dict(result.to_json(node.problem), bench_id=node.bench_id, ros=ros)
                 if node.diagnose:
-                    from mkm_ros.nodes.optimizer_diagnosis import diagnose
                     _, body['diagnosis'] = diagnose(node, result)
                 if node.result_json:
                     write_json(node.result_json, body, node.inputs, 'result_json')

@@ -23,8 +23,7 @@ from rclpy.parameter import Parameter
 from mkm_ros import diagnosis as fx
 from mkm_ros.diagnosis import run_diagnosis
 from mkm_ros.fitting.fit import evaluate
-from mkm_ros.nodes.optimizer import check_same
-from mkm_ros.nodes.remotes import FitFailed, doubles
+from mkm_ros.nodes.remotes import FitFailed, check_same, doubles
 from mkm_ros.reporting.diagnosis import summary_lines, write_report
 
 SAME_RUN_REL = 1e-6  # a streamed diagnosis run whose error differs more is warned about

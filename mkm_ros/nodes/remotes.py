@@ -67,6 +67,13 @@ def doubles(values: dict) -> list[Parameter]:
     return [Parameter(n, Parameter.Type.DOUBLE, float(v)) for n, v in values.items()]
 
 
+def check_same(r, response: Response, core, what: str, log) -> None:
+    """Warn when a simulator's response differs from the core's SimResult ``core``."""
+    if not np.array_equal(response.body_accel_mps2, core.body_accel_mps2[0]):
+        log.warning(f"simulator '{r.name}': its response of {what} differs from this "
+                    "process's (another version of the package there?)")
+
+
 class Remote:
     """One simulator as the optimizer sees it: its clients and where its current call is.
 
