@@ -135,6 +135,7 @@ def main() -> int:
     with open(tmp / 'simulator.log', 'w') as log:
         sim = start([sys.executable, '-m', 'mkm_ros.nodes.simulator', '--ros-args',
                      '--params-file', str(CONFIG), '-p', f'scenario.duration_s:={args.duration}',
+                     '-p', f'scenario.max_duration_s:={max(2.0, args.duration)}',
                      '-p', 'real_time_factor:=1.0', '-p', f'stream_priority:={args.priority}'],
                     env, log)
         try:

@@ -97,7 +97,7 @@ def test_simulator_rejects_bad_parameters_and_keeps_its_values(tmp_path, monkeyp
                 assert reasons[name] == f'Trying to set a read-only parameter: {name}.'
             # the documented limits: samples per run
             reply = call(ex, set_all, SetParametersAtomically.Request(parameters=[
-                param('scenario.dt_s', 1e-5), param('scenario.duration_s', 10.0)]))
+                param('scenario.dt_s', 1e-5), param('scenario.duration_s', 1.0)]))
             assert not reply.result.successful
             assert 'exceed the limit of 20000' in reply.result.reason
             # an integer or a number in scientific notation on a double: stored as a double

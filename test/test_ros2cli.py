@@ -121,6 +121,7 @@ def test_run_param_dump_reload_optimizer_and_topic_hz(tmp_path):
         assert_same_fit(json.loads(out.read_text()), in_process_fit(6, 3)[1])
         late_joiner_gets_the_latest_event()
         # ros2 topic hz on a 10 s live run
+        assert 'Set parameter successful' in param_set('scenario.max_duration_s', '10.0')
         assert 'Set parameter successful' in param_set('scenario.duration_s', '10.0')
         hz = start(['topic', 'hz', '/simulator/mass_states'], tmp_path / 'hz.log')
         procs.append(hz)
