@@ -54,8 +54,9 @@ def main() -> int:
           f"{'sum PSO s':>11}{'failed':>8}")
     for r in runs:
         r['speedup'] = runs[0]['fits_s'] / r['fits_s']
-        print(f"{r['workers']:>8}{r['startup_s']:>12.2f}{r['fits_s']:>13.2f}{r['fits_per_s']:>9.2f}"
-              f"{r['speedup']:>10.2f}{r['pso_s_sum']:>11.2f}{r['failed']:>8}")
+        print(f"{r['workers']:>8}{r['startup_s']:>12.2f}{r['fits_s']:>13.2f}"
+              f"{r['fits_per_s']:>9.2f}{r['speedup']:>10.2f}{r['pso_s_sum']:>11.2f}"
+              f"{r['failed']:>8}")
     same = all(r['errors'] == runs[0]['errors'] for r in runs)
     print('identical errors for every cluster size:', same)
     if args.json:

@@ -1,5 +1,7 @@
-"""Fit the chain's k and c to crash data: PSO (the paper's procedure), then a least-squares
-polish (--polish lsq, the default; --polish none = the paper's PSO alone).
+"""Fit the chain's k and c to crash data: PSO, then a least-squares polish.
+
+PSO is the paper's procedure; the polish is --polish lsq (the default), --polish none keeps
+the paper's PSO alone.
 
 error = the objective (fitting.objective), m/s²: with the default weights the RMSE of the
 vehicle-body acceleration, model (CFC filtered like the data) vs ACD, over the ACD window;
@@ -56,7 +58,7 @@ def _overrides(args) -> None:
 
 
 def _plot_names(settings, model: str) -> tuple[str, ...]:
-    """The plots known before the data are read (outputs are checked before any work)."""
+    """Return the plots known before the data are read (outputs are checked before any work)."""
     names = ANCHOR_PLOTS if model == 'bilinear' else PLOTS
     if model == 'chain' and settings['polish.method'] == 'none':
         names = tuple(n for n in names if n != 'identifiability')
@@ -154,7 +156,7 @@ def run(args) -> int:
 
 
 def anchor_lines(anchor) -> list[str]:
-    """The bilinear anchor's parameters and metrics."""
+    """Return the bilinear anchor's parameters and metrics as report lines."""
     p = anchor.parameters
     lines = ['single-mass bilinear elasto-plastic model (least squares from '
              f'{len(anchor.polish.starts)} starts):',

@@ -1,5 +1,6 @@
-"""The measured signals of an EV5 test beyond the body pulse: every body accelerometer, the
-engine accelerometers and the summed barrier force, each as a ``Signal`` on the body grid.
+"""Measured signals of an EV5 test beyond the body pulse, each a ``Signal`` on the body grid.
+
+The signals: every body accelerometer, the engine accelerometers and the summed barrier force.
 
 Works on an ``ev5.Ev5Test`` (duck-typed here so that ev5.py can import this module): its
 ``channels`` rows (curve, vehicle, sensor, location, axis, unit, status, data_status,
@@ -49,8 +50,11 @@ def engine_channels(test) -> list:
 
 
 def on_grid(test, ch, t_grid: np.ndarray, cfc: int, kind: str) -> Signal:
-    """Channel ``ch`` of ``test`` as a Signal on ``t_grid`` (s): bias removed, CFC ``cfc``
-    over its valid record, NaN outside it. Its samples must sit on grid points."""
+    """Return channel ``ch`` of ``test`` as a Signal on ``t_grid`` (s).
+
+    Bias removed, CFC ``cfc`` over its valid record, NaN outside it. Its samples must sit on
+    grid points.
+    """
     t, y = test.load(ch.curve)
     keep = np.ones(t.size, bool)
     if ch.record_s is not None:  # the header's own valid record (first..last point)
@@ -83,27 +87,33 @@ def engine_signals(test, t_grid: np.ndarray) -> list[Signal]:
 
 
 def engine_mean(signals: list[Signal]) -> np.ndarray | None:
-    """Mean of the engine accelerometers, m/s², where all of them are valid (NaN elsewhere):
-    top and bottom of the engine bracket its centre of mass, their mean cancels its pitch."""
+    """Average the engine accelerometers, m/s², where all of them are valid (NaN elsewhere).
+
+    Top and bottom of the engine bracket its centre of mass: their mean cancels its pitch.
+    None when there are no engine signals.
+    """
     if not signals:
         return None
     return np.mean([s.values for s in signals], axis=0)
 
 
 def barrier_fx(test) -> list:
-    """The barrier Fx load-cell rows listed in the header (not 'not installed')."""
+    """Return the barrier Fx load-cell rows listed in the header (not 'not installed')."""
     return [ch for ch in test.channels
             if ch.vehicle == 0 and ch.sensor == 'LC' and ch.description.endswith('Fx')
             and ch.data_status != 'NO']
 
 
 def barrier_signal(test, t_grid: np.ndarray) -> Signal | None:
-    """Sum of all barrier Fx load cells, N, CFC 60, SAE X of the car (negative while the
-    barrier pushes it rearwards: the load cells read compression as negative Fx).
+    """Sum all barrier Fx load cells into one Signal: N, CFC 60, SAE X of the car.
 
-    None (with a DataWarning naming them) when some listed cells are missing on disk or are
-    in another unit than newtons: a partial sum would look like a valid but too small force.
-    None without a warning when the test has no Fx load cells at all.
+    The sum is negative while the barrier pushes the car rearwards: the load cells read
+    compression as negative Fx.
+
+    Return None (with a DataWarning naming them) when some listed cells are missing on disk
+    or are in another unit than newtons: a partial sum would look like a valid but too small
+    force.
+    Return None without a warning when the test has no Fx load cells at all.
     """
     fx = barrier_fx(test)
     if not fx:

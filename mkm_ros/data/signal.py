@@ -57,7 +57,7 @@ class Signal:
         return np.isfinite(self.values)
 
     def select(self, keep: np.ndarray) -> 'Signal':
-        """The same channel on a subset of the samples."""
+        """Return the same channel on a subset of the samples."""
         return Signal(self.kind, self.t_s[keep], self.values[keep], self.unit, self.cfc,
                       self.channels,
                       self.location, self.status, self.description, self.sign)

@@ -29,8 +29,10 @@ def iso_dict(test: np.ndarray, model: np.ndarray, dt_s: float) -> dict | None:
 
 def reported_curves(objective: Objective, target, kind: str, a: np.ndarray,
                     deformation: np.ndarray) -> dict:
-    """{signal: (T,)} model curves of one response for every signal the data and the model
-    both have (scored ones exactly as the objective filters them). a: (T, N) m/s²."""
+    """Return {signal: (T,)} model curves of one response, for the signals data and model share.
+
+    Scored signals are filtered exactly as the objective filters them. a: (T, N) m/s².
+    """
     curves = {}
     for name, sig in target.signals.items():
         if name == 'barrier_force' and kind != 'barrier':
@@ -58,9 +60,12 @@ def signal_metrics(objective: Objective, target, curves: dict, dt_s: float) -> d
 
 def metrics_of(objective: Objective, target, kind: str, v0_mps: float, dt_s: float,
                a: np.ndarray, deformation: np.ndarray, stable: bool = True) -> dict:
-    """Every reported figure of one response: a (T, N) accelerations (m/s², unfiltered),
-    deformation (T,) m. error (objective, m/s²), per-signal RMSE and ISO/TS 18571, Table 3
-    style peak % errors and crash-pulse metrics of the body acceleration, model and data."""
+    """Return every reported figure of one response.
+
+    a: (T, N) accelerations (m/s², unfiltered), deformation: (T,) m. The figures: error
+    (objective, m/s²), per-signal RMSE and ISO/TS 18571, Table 3 style peak % errors and
+    crash-pulse metrics of the body acceleration, model and data.
+    """
     curves = reported_curves(objective, target, kind, a, deformation)
     scored = {n: curves[n][None] for n in objective.names}
     err = float(objective.errors_of(scored, np.array([stable]))[0])
@@ -103,8 +108,11 @@ def evaluate(problem, sim, index: int = 0) -> dict:
 
 def response_metrics(target, v0_mps: float, dt_s: float, body_accel: np.ndarray,
                      deformation: np.ndarray) -> dict:
-    """The figures of a response known only by its body acceleration (T,) and deformation
-    (T,) on ``target.t_s`` (a recorded run): the body-only objective, filtered like the data."""
+    """Return the figures of a response known only by its body acceleration and deformation.
+
+    body_accel (T,) m/s² and deformation (T,) m on ``target.t_s`` (a recorded run); scored by
+    the body-only objective, filtered like the data.
+    """
     body = target.signals['body_accel']
     obj = Objective((body,), {'body_accel': 1.0}, np.ones(1), None, dt_s, body.scale)
     a = np.asarray(body_accel, float)[:, None]
@@ -113,6 +121,6 @@ def response_metrics(target, v0_mps: float, dt_s: float, body_accel: np.ndarray,
 
 
 def _only_body(target):
-    """The target with its body acceleration and deformation signals only."""
+    """Return the target with its body acceleration and deformation signals only."""
     keep = {n: s for n, s in target.signals.items() if n in ('body_accel', 'deformation')}
     return replace(target, signals=keep)

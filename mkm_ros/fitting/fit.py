@@ -104,7 +104,7 @@ class FitResult:
 
 
 def objective_definition(problem: FitProblem) -> str:
-    """The error's definition in words, for JSON and reports."""
+    """Return the error's definition in words, for JSON and reports."""
     body = problem.objective.signals[0]
     filt = f'CFC {body.cfc} filtered like the data' if body.cfc else 'unfiltered'
     text = (f'RMSE of vehicle-body acceleration, model ({filt}) vs ACD, m/s², over the ACD '
@@ -120,8 +120,10 @@ def objective_definition(problem: FitProblem) -> str:
 def fit(problem: FitProblem, *, polish: str | None = None,
         progress: Callable[[int, float], None] | None = None,
         x0: np.ndarray | None = None) -> FitResult:
-    """PSO over [lower, upper] of ``problem`` (one vectorised batch simulation per iteration),
-    then the polish (``polish``: 'lsq' or 'none'; None = ``problem.polish.method``).
+    """Fit ``problem``: PSO over its [lower, upper], then the polish.
+
+    PSO runs one vectorised batch simulation per iteration. ``polish``: 'lsq' or 'none';
+    None = ``problem.polish.method``.
 
     progress(iteration, best_error) is called after every PSO iteration (0 = initial swarm).
     x0: optional warm-start candidates (M, 2E).
@@ -156,8 +158,11 @@ def fit(problem: FitProblem, *, polish: str | None = None,
 
 
 def polish_result(problem: FitProblem, result: PsoResult) -> PolishResult:
-    """Least-squares polish of ``problem`` from the swarm's best and other good distinct
-    particles of ``result`` (``problem.polish`` settings)."""
+    """Polish ``problem`` by least squares from the best particles of ``result``.
+
+    The starts are the swarm's best and other good distinct particles (``problem.polish``
+    settings).
+    """
     opts = problem.polish
     space = problem.space
     pop_x = np.vstack([result.x[None], result.population_x])

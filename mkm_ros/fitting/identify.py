@@ -31,9 +31,12 @@ EIG_FLOOR = 1e-12
 
 @dataclass(frozen=True)
 class ParameterUncertainty:
-    """One parameter: value (SI), sigma_z (std in the search space: decades for log
-    parameters, SI otherwise), 95 % interval low..high (SI), width_decades (log10 high/low;
-    inf when the interval reaches 0 or beyond), on_bound, determined, reason (why not)."""
+    """How well the data determine one parameter.
+
+    value (SI), sigma_z (std in the search space: decades for log parameters, SI otherwise),
+    95 % interval low..high (SI), width_decades (log10 high/low; inf when the interval reaches
+    0 or beyond), on_bound, determined, reason (why not).
+    """
 
     name: str
     value: float
@@ -130,9 +133,11 @@ def identify(jac: np.ndarray, residual: np.ndarray, x: np.ndarray, space: Search
 
 
 def _inverse(fisher: np.ndarray) -> np.ndarray:
-    """F^-1 by eigen-decomposition, eigenvalues floored at EIG_FLOOR x the largest: a direction
-    the data do not see gets a variance ~1e12 times the best-seen one (effectively unbounded),
-    shared among the parameters by their loading on it."""
+    """Invert F by eigen-decomposition, eigenvalues floored at EIG_FLOOR x the largest.
+
+    A direction the data do not see gets a variance ~1e12 times the best-seen one (effectively
+    unbounded), shared among the parameters by their loading on it.
+    """
     if fisher.size == 0:
         return fisher
     w, v = np.linalg.eigh(fisher)
@@ -153,6 +158,6 @@ def signal_blocks(objective) -> dict:
 
 
 def identify_fit(problem, polish) -> Identifiability:
-    """Identifiability of a polished chain fit (``FitResult.polish``) of ``problem``."""
+    """Assess the identifiability of a polished chain fit (``FitResult.polish``) of ``problem``."""
     return identify(polish.jac, polish.residual, polish.x, problem.space, problem.names,
                     signal_blocks(problem.objective))

@@ -1,5 +1,6 @@
-"""The objective: one definition of ``error`` for every front (mkm fit, the ROS optimizer, the
-diagnosis), over one or several measured signals.
+"""The objective: one definition of ``error`` over one or several measured signals.
+
+The same definition serves every front: mkm fit, the ROS optimizer, the diagnosis.
 
 Signals (names used in config, JSON and CONTRACTS.md), model side -> data side:
   body_accel     m1's acceleration, m/s²            <- the body accelerometers (ACD accel)
@@ -64,8 +65,11 @@ class SignalTarget:
 
 
 def model_cfc(cfc_text, dt_s: float) -> int | None:
-    """The CFC class to filter a model signal with: the data channel's class (metadata text)
-    when the model grid (dt_s, s) is fine enough for it, else None (left unfiltered)."""
+    """Return the CFC class to filter a model signal with.
+
+    The data channel's class (metadata text) when the model grid (dt_s, s) is fine enough for
+    it, else None (the model signal is left unfiltered).
+    """
     try:
         cfc = int(float(cfc_text)) if cfc_text not in (None, '') else None
     except ValueError:
@@ -76,9 +80,12 @@ def model_cfc(cfc_text, dt_s: float) -> int | None:
 
 
 def engine_index(chain, override: int = 0) -> int | None:
-    """0-based index of the engine mass: ``override`` (1-based, 0 = automatic), else a mass
-    named 'engine...' (mkm7: m4 engine_and_mount), else the preset's when the chain has the
-    preset's masses (two_mass: m2 front_structure, which holds the engine), else None."""
+    """Return the 0-based index of the engine mass of ``chain``, or None.
+
+    ``override`` (1-based, 0 = automatic) wins, else a mass named 'engine...' (mkm7: m4
+    engine_and_mount), else the preset's when the chain has the preset's masses (two_mass: m2
+    front_structure, which holds the engine), else None.
+    """
     if override:
         if not 1 <= override <= chain.n_masses:
             raise InputError(f'model.engine_mass: m{override} is not a mass of the '
@@ -113,8 +120,11 @@ class Objective:
 
     def model_signal(self, name: str, a: np.ndarray, deformation: np.ndarray | None = None,
                      cfc: int | None = None) -> np.ndarray:
-        """Model curve (P, T) of signal ``name`` from accelerations a (P, T, N), m/s², and the
-        deformation (P, T), m, filtered with ``cfc`` (None: unfiltered)."""
+        """Return the model curve (P, T) of signal ``name``, filtered with ``cfc``.
+
+        Computed from accelerations a (P, T, N), m/s², and the deformation (P, T), m; ``cfc`` None
+        leaves it unfiltered.
+        """
         if name == 'body_accel':
             y = a[..., 0]
         elif name == 'barrier_force':
@@ -128,8 +138,10 @@ class Objective:
         return filter_model_pulse(y, self.dt_s, cfc) if cfc is not None else np.array(y)
 
     def curves(self, a: np.ndarray, deformation: np.ndarray | None = None) -> dict:
-        """{name: (P, T)} the scored model signals, each filtered like its data (the signals
-        of one CFC class in one filter call)."""
+        """Return {name: (P, T)} the scored model signals, each filtered like its data.
+
+        The signals of one CFC class go through one filter call.
+        """
         raw = {s.name: self.model_signal(s.name, a, deformation) for s in self.signals}
         for cfc in {s.cfc for s in self.signals if s.cfc is not None}:
             names = [s.name for s in self.signals if s.cfc == cfc]
@@ -139,8 +151,11 @@ class Objective:
         return raw
 
     def residuals_of(self, curves: dict, stable=None) -> np.ndarray:
-        """(P, N) weighted residual vectors, |r|² = error²; unstable rows get large finite
-        values (100 x the data scale) so a least-squares step onto them is rejected."""
+        """Return the (P, N) weighted residual vectors, |r|² = error².
+
+        Unstable rows get large finite values (100 x the data scale) so a least-squares step
+        onto them is rejected.
+        """
         parts = []
         for s in self.signals:
             f = np.sqrt(self.weights[s.name] / s.mask.sum()) * self.reference_scale / s.scale
@@ -177,7 +192,7 @@ class Objective:
 
 def build_objective(target, weights: dict, chain, scenario_kind: str, dt_s: float,
                     engine_mass: int = 0) -> Objective:
-    """The objective of ``target`` (a ``problem.Target``) with ``weights`` {signal: w >= 0}.
+    """Build the objective of ``target`` (a ``problem.Target``) with ``weights`` {signal: w >= 0}.
 
     A weighted signal the data lack, or the scenario cannot produce (barrier force in the
     force scenario, engine acceleration of a chain without an engine mass), is an InputError

@@ -91,9 +91,11 @@ class PolishResult:
 
 def pick_starts(population_x, population_fun, space: SearchSpace, count: int,
                 min_distance: float = 0.05) -> np.ndarray:
-    """Up to ``count`` start points (M, D): the best finite point first, then the next best
-    that are at least ``min_distance`` (fraction of each search range, max-norm) from all
-    points taken."""
+    """Pick up to ``count`` start points (M, D) for the polish from a population.
+
+    The best finite point comes first, then the next best that are at least ``min_distance``
+    (fraction of each search range, max-norm) from all points taken.
+    """
     x = np.atleast_2d(np.asarray(population_x, float))
     f = np.asarray(population_fun, float)
     order = [i for i in np.argsort(f, kind='stable') if np.isfinite(f[i])]
@@ -111,8 +113,10 @@ def pick_starts(population_x, population_fun, space: SearchSpace, count: int,
 
 
 class _Batched:
-    """The residual function of one start, counting evaluations and caching the last point
-    so scipy's jac call after an accepted step reuses its residual."""
+    """The residual function of one start, counting evaluations and caching the last point.
+
+    The cache lets scipy's jac call after an accepted step reuse its residual.
+    """
 
     def __init__(self, residuals: Callable, space: SearchSpace, free: np.ndarray, z_full):
         self.residuals, self.space, self.free = residuals, space, free

@@ -1,5 +1,6 @@
-"""A fitting problem: chain, scenario, crash-data target, bounds, PSO and polish settings, and
-the objective.
+"""A fitting problem: chain, scenario, crash-data target, bounds, settings and the objective.
+
+The settings are those of the PSO and of the polish.
 
 The objective (``fitting.objective``) is the one definition of ``error`` every front uses
 (``mkm fit``, the ROS optimizer, the diagnosis): with the default weights the RMSE of the
@@ -71,8 +72,11 @@ class Target:
 
 
 def _signal_target(name: str, acd: AcdData, values, t_s, mask, dt_s) -> SignalTarget | None:
-    """One ACD signal on the model grid; None when absent, without valid samples in the
-    window, or identically zero there (no scale to normalise by)."""
+    """Return one ACD signal on the model grid, or None.
+
+    None when the signal is absent, has no valid samples in the window, or is identically
+    zero there (no scale to normalise by).
+    """
     if values is None:
         return None
     values = np.asarray(values, float)
@@ -152,7 +156,7 @@ class FitProblem:
 
     @property
     def space(self) -> SearchSpace:
-        """The PSO's and the polish's search space (log10 where ``pso.log_space``)."""
+        """Return the search space of the PSO and of the polish, log10 where ``pso.log_space``."""
         return SearchSpace.of(self.lower, self.upper, self.pso.log_space)
 
     def split(self, x: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
@@ -166,11 +170,11 @@ class FitProblem:
         return simulate(self.chain, k, c, self.scenario, **kw)
 
     def errors(self, x: np.ndarray) -> np.ndarray:
-        """The PSO objective: (P, 2E) candidates → (P,) errors in m/s²."""
+        """Evaluate the PSO objective: (P, 2E) candidates → (P,) errors in m/s²."""
         return self.score(self.simulate(x))
 
     def residuals(self, x: np.ndarray) -> np.ndarray:
-        """The polish's objective: (P, 2E) candidates → (P, N) residual vectors, |r| = error."""
+        """Evaluate the polish's objective: (P, 2E) candidates → (P, N) residuals, |r| = error."""
         return self.objective.residuals(self.simulate(x))
 
     def score(self, sim: SimResult) -> np.ndarray:

@@ -191,8 +191,10 @@ def _check_bounds(lower, upper, names, log_space):
 
 
 class Swarm:
-    """Stepwise global-best PSO: ``ask()`` the swarm, evaluate it, ``tell(errors)``; repeat until
-    ``done`` (initial swarm + ``options.iterations`` moves), then ``result()``.
+    """Stepwise global-best PSO.
+
+    ``ask()`` the swarm, evaluate it, ``tell(errors)``; repeat until ``done`` (initial swarm +
+    ``options.iterations`` moves), then ``result()``.
 
     lower, upper: box bounds per dimension, original space (any units; SI for the crash model).
     names: optional labels for messages and ``on_bound``.
@@ -247,7 +249,7 @@ class Swarm:
 
     @property
     def iteration(self) -> int:
-        """Index of the last evaluated iteration (0 = initial swarm); -1 before the first tell."""
+        """Index of the last evaluated iteration, 0 = initial swarm; -1 before the first tell."""
         return self._evaluated - 1
 
     def ask(self) -> np.ndarray:

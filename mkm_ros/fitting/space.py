@@ -49,13 +49,13 @@ class SearchSpace:
         return self.to_search(self.upper)
 
     def to_search(self, x) -> np.ndarray:
-        """x (..., D), original space -> z, search space (a new array)."""
+        """Map x (..., D), original space, to z, search space (a new array)."""
         z = np.array(x, dtype=float)
         z[..., self.log] = np.log10(z[..., self.log])
         return z
 
     def to_original(self, z) -> np.ndarray:
-        """z (..., D), search space -> x, original space, clipped into the box.
+        """Map z (..., D), search space, to x, original space, clipped into the box.
 
         10**log10(bound) can miss the bound by an ulp; candidates must stay inside the box.
         """

@@ -12,9 +12,12 @@ SHOWN_DECADES = 6.0  # wider intervals are drawn clipped (and labelled) at this 
 
 
 def force_crush_figure(measured: tuple, model: tuple, title: str = '') -> Figure:
-    """Barrier force against body travel, measured | model side by side, the other one in
-    grey behind each for comparison. measured, model: (crush m (T,), force N (T,), label);
-    force in SAE X of the car (negative while pushing it back), drawn as compression (kN)."""
+    """Plot the barrier force against body travel, measured | model side by side.
+
+    Each panel shows the other curve in grey behind it for comparison. measured, model:
+    (crush m (T,), force N (T,), label); force in SAE X of the car (negative while pushing it
+    back), drawn as compression (kN).
+    """
     fig = Figure(figsize=(10, 4.2))
     axes = fig.subplots(1, 2, sharex=True, sharey=True)
     curves = [measured, model]
@@ -34,8 +37,11 @@ def force_crush_figure(measured: tuple, model: tuple, title: str = '') -> Figure
 
 
 def identifiability_figure(cases: dict) -> Figure:
-    """Width of each parameter's 95 % interval (decades) per case {label: Identifiability};
-    hatched bars: undetermined (wider than a decade or on a bound)."""
+    """Plot the width of each parameter's 95 % interval (decades) per case.
+
+    cases: {label: Identifiability}. Hatched bars: undetermined (wider than a decade or on a
+    bound).
+    """
     labels = list(cases)
     names = [p.name for p in cases[labels[0]].parameters]
     fig = Figure(figsize=(8, 0.17 * len(names) * len(labels) + 2.2))

@@ -73,8 +73,10 @@ def cfc_filter(x, dt_s: float, cfc: int, *, name: str = 'signal') -> np.ndarray:
 
 @functools.lru_cache(maxsize=32)
 def _filter_constants(dt_s: float, cfc: int) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-    """(b, a, zi): the J211 coefficients and lfilter's unit-step steady state (a fit filters
-    the same grid thousands of times)."""
+    """Return (b, a, zi): the J211 coefficients and lfilter's unit-step steady state.
+
+    Cached: a fit filters the same grid thousands of times.
+    """
     b, a = j211_coefficients(dt_s, cfc)
     return b, a, lfilter_zi(b, a)
 
@@ -118,6 +120,7 @@ def remove_bias(t_s, x, t_end_s: float = 0.0) -> np.ndarray:
 
 class PulseIntegral(NamedTuple):
     """Velocity [m/s] and crush [m] of the vehicle after contact (see integrate_pulse)."""
+
     velocity_mps: np.ndarray
     crush_m: np.ndarray
 
