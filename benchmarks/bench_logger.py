@@ -166,7 +166,8 @@ def part_kill(node, folder: Path, kills: int):
         lost_ms = sorted(r.lost_s * 1e3 for r in results)
         print(f'flush period {period:g} s: recovered {sum(r.recovered for r in results)} of '
               f'{sum(r.published for r in results)} messages published before the kills; '
-              f'exact prefixes {sum(r.prefix for r in results)}/{kills}')
+              f'exact prefixes {sum(r.prefix for r in results)}/{kills}, none invented '
+              f'{sum(r.valid for r in results)}/{kills}')
         print(f'  data lost per kill: median {statistics.median(lost_ms):.0f} ms, '
               f'p90 {lost_ms[int(0.9 * (kills - 1))]:.0f} ms, max {lost_ms[-1]:.0f} ms '
               f'(messages: median {statistics.median(r.lost for r in results):.0f}, max '

@@ -7,9 +7,11 @@ a logger mid-stream.
 JointStates whose position[0] counts 0, 1, 2, ...) while a logger process records it; the
 logger is killed with SIGKILL ``kill_after_s`` into the stream, its file recovered with
 ``recover``. What is measured: whether the recovered samples are exactly the first ones
-published (nothing invented or skipped), how many of those published before the kill are
-missing, the time between the last recovered sample's publication and the kill (the data
-lost), and the longest delivery delay seen (log time - publish time).
+published (``prefix``) and whether they are at least distinct samples that were published
+(``valid``: nothing invented or duplicated), how many of those published before the kill are
+missing, the time between the publication of the oldest missing sample and the kill (the
+data lost: a sample still in flight at the kill, delivered late by DDS, counts as lost from
+its publication on), and the longest delivery delay seen (log time - publish time).
 
 Every stream uses topics of its own (``namespace``): a SIGKILLed logger's subscriptions stay in
 DDS discovery until their lease runs out and would count as matched for the next stream. And
@@ -184,7 +186,8 @@ class KillResult:
     published: int       # samples published before the kill
     recovered: int       # samples in the recovered file
     prefix: bool         # recovered == the first `recovered` samples, in order
-    lost_s: float        # kill time minus the last recovered sample's publish time [s]
+    valid: bool          # recovered: distinct samples, each one published (none invented)
+    lost_s: float        # kill time minus the oldest missing sample's publish time [s]
     delay_s: float       # the longest log time minus publish time of a recovered sample [s]
     log: str
 
@@ -261,9 +264,13 @@ def kill_once(node, out_dir: Path, namespace: str, kill_after_s: float, flush_pe
     # in publish order: the first samples of a stream can reach a new subscriber late (DDS
     # resends what went out before discovery settled), after later ones, so log time differs
     positions = sorted(deserialize_message(r.data, JointState).position[0] for r in recorded)
-    m = len(positions)
-    last_ns = sent_ns[m - 1] if m else sent_ns[0] if sent_ns else kill_ns
+    m, n = len(positions), len(sent_ns)
+    got = set(positions)
+    first_missing = next((i for i in range(n) if float(i) not in got), n)
+    lost_from_ns = sent_ns[first_missing] if first_missing < n else kill_ns
     delay = max(((r.log_time_ns - r.publish_time_ns) * 1e-9 for r in recorded), default=0.0)
-    return KillResult(published=len(sent_ns), recovered=m,
+    return KillResult(published=n, recovered=m,
                       prefix=positions == [float(i) for i in range(m)],
-                      lost_s=(kill_ns - last_ns) * 1e-9, delay_s=delay, log=log.read_text())
+                      valid=len(got) == m and got <= {float(i) for i in range(n)},
+                      lost_s=(kill_ns - lost_from_ns) * 1e-9, delay_s=delay,
+                      log=log.read_text())

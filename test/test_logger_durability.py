@@ -153,12 +153,13 @@ def test_the_logger_records_every_message_published_once_it_has_matched(ros, tmp
 
 def test_a_sigkilled_logger_loses_at_most_its_flush_period(ros, tmp_path):
     """SIGKILL in a loop, each time at another moment of a 1 kHz stream: `mkm recover` gets
-    back exactly the first samples published (none skipped, none invented) and what is lost
-    spans the flush period (0.05 s) plus the logger's delay, asserted here at 0.5 s, five
-    times the 0.1 s goal, for loaded CI machines; benchmarks/bench_logger.py measures it."""
+    back samples that were published, each once (none invented), and every sample published
+    more than the flush period (0.05 s) plus the logger's delay before the kill: asserted here
+    at 0.5 s, five times the 0.1 s goal, for loaded CI machines (a sample DDS still had in
+    flight counts as lost from its publication on); benchmarks/bench_logger.py measures it."""
     node, _ = ros
     for k, after_s in enumerate((1.2, 1.55, 1.9)):
         r = kill_once(node, tmp_path / f'kill{k}', f'kill{os.getpid()}_{k}', after_s,
                       FLUSH_PERIOD_S)
-        assert r.prefix and r.recovered > 0, r.log
+        assert r.valid and r.recovered > 0, r.log
         assert r.recovered <= r.published and r.lost_s < 0.5, (r, r.log)

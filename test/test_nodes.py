@@ -164,9 +164,11 @@ def test_optimizer_uses_only_its_benchs_simulators(tmp_path, monkeypatch):
                   simulator(env, tmp_path / 'twin2.log', 'twin', ['-p', 'bench_id:=mine'])]
         with ros_node(domain) as (node, ex):  # both twins discovered: the graph as it is
             assert rosutil.spin_until(ex, lambda: node.count_services('/twin/evaluate') == 2, 60)
-        opts = [optimizer(env, tmp_path / f'{n}.log', (4, 20), [n],
+        # the twin's fit runs long: a fresh optimizer may discover the second twin only after
+        # its first check (late discovery under load), and it checks again before every swarm
+        opts = [optimizer(env, tmp_path / f'{n}.log', size, [n],
                           ['-p', 'bench_id:=mine', '-p', 'max_wait_s:=20.0'])
-                for n in ('sim_other', 'twin')]
+                for n, size in (('sim_other', (4, 20)), ('twin', (4, 1000)))]
         procs += opts
         assert [o.wait(60) for o in opts] == [1, 1]
     text = (tmp_path / 'sim_other.log').read_text()
