@@ -1,0 +1,104 @@
+"""Benchmark: ``mkm diagnose`` on every blind case (test/blind) over seeds, scored.
+
+For each seed and case it writes the case's ACD CSV, runs ``mkm diagnose --acd CSV --json OUT
+--quiet`` in-process (the CLI's main, the default budget) and scores the JSON with
+test/blind/score.py. Prints a table case x seed of verdicts and names (a '*' marks a wrong
+one), per seed the score against issue 10's target (>= 90 % right, every null none_needed, no
+outside-library case explained with a wrong name) and the time per case (generation and
+diagnosis). Measured on a shared machine, the times are noisy.
+
+    PYTHONPATH=. .venv/bin/python benchmarks/bench_blind.py [--seeds 1 2 3] [--cases a b]
+"""
+from __future__ import annotations
+
+import argparse
+import json
+import statistics
+import sys
+import tempfile
+import time
+import warnings
+from contextlib import redirect_stderr, redirect_stdout
+from io import StringIO
+from pathlib import Path
+
+ROOT = Path(__file__).resolve().parent.parent
+sys.path[:0] = [str(ROOT), str(ROOT / 'test')]
+
+from blind import cases, score  # noqa: E402
+from mkm_ros.cli.main import main as mkm  # noqa: E402
+
+TARGET_RIGHT = 0.90
+
+
+def run_case(case, seed: int, folder: Path) -> dict:
+    """Generate, diagnose and score one case; {right, said, gen_s, diag_s}."""
+    csv, out = folder / f'{case.name}_{seed}.csv', folder / f'{case.name}_{seed}.json'
+    t0 = time.perf_counter()
+    built = cases.generate(case, seed, csv)['built']
+    t1 = time.perf_counter()
+    with redirect_stdout(StringIO()), redirect_stderr(StringIO()), warnings.catch_warnings():
+        warnings.simplefilter('ignore')
+        code = mkm(['diagnose', '--acd', str(csv), '--json', str(out), '--quiet'])
+    t2 = time.perf_counter()
+    result = json.loads(out.read_text()) if out.exists() else None
+    right, said = score.judge(case, built.tolerances, result, code)
+    return {'right': right, 'said': said, 'gen_s': t1 - t0, 'diag_s': t2 - t1,
+            'error': None if result is None else result['baseline']['error']}
+
+
+def summary(rows: dict, seeds, chosen) -> list[str]:
+    """Per seed: right / total, the nulls, the outside cases, against the target."""
+    lines = []
+    for seed in seeds:
+        got = {c.name: rows[c.name, seed] for c in chosen}
+        right = sum(r['right'] for r in got.values())
+        nulls = [c for c in chosen if c.kind == 'null']
+        outside = [c for c in chosen if c.kind == 'outside']
+        nulls_ok = sum(got[c.name]['right'] for c in nulls)
+        out_ok = sum(got[c.name]['right'] for c in outside)
+        met = (right >= TARGET_RIGHT * len(chosen) and nulls_ok == len(nulls)
+               and out_ok == len(outside))
+        lines.append(f'seed {seed}: {right}/{len(chosen)} right ({100 * right / len(chosen):.0f} '
+                     f'%, target >= {100 * TARGET_RIGHT:.0f} %); nulls none_needed {nulls_ok}/'
+                     f'{len(nulls)}; outside cases honest {out_ok}/{len(outside)}: target '
+                     f'{"met" if met else "NOT met"}')
+    return lines
+
+
+def main() -> int:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument('--seeds', type=int, nargs='+', default=[1, 2, 3])
+    ap.add_argument('--cases', nargs='+', help='case names (default: all)')
+    ap.add_argument('--keep', metavar='DIR', help='keep the CSVs and JSONs in DIR')
+    args = ap.parse_args()
+    chosen = [c for c in cases.CASES if not args.cases or c.name in args.cases]
+    rows = {}
+    with tempfile.TemporaryDirectory(prefix='mkm-blind-') as tmp:
+        folder = Path(args.keep or tmp)
+        folder.mkdir(parents=True, exist_ok=True)
+        for seed in args.seeds:
+            for case in chosen:
+                rows[case.name, seed] = r = run_case(case, seed, folder)
+                print(f'seed {seed} {case.name:<22} {"ok " if r["right"] else "BAD"} '
+                      f'{r["said"]} ({r["gen_s"]:.1f} + {r["diag_s"]:.1f} s)', flush=True)
+    width = max(len(c.name) for c in chosen)
+    print()
+    print(f'{"case":<{width}} | ' + ' | '.join(f'seed {s}' for s in args.seeds) + ' | s/case')
+    for case in chosen:
+        cells = [('' if rows[case.name, s]['right'] else '* ') + rows[case.name, s]['said']
+                 for s in args.seeds]
+        secs = statistics.median(rows[case.name, s]['gen_s'] + rows[case.name, s]['diag_s']
+                                 for s in args.seeds)
+        print(f'{case.name:<{width}} | ' + ' | '.join(cells) + f' | {secs:.1f}')
+    print()
+    for line in summary(rows, args.seeds, chosen):
+        print(line)
+    total = [r['gen_s'] + r['diag_s'] for r in rows.values()]
+    print(f'time per case: median {statistics.median(total):.1f} s, max {max(total):.1f} s '
+          f'(generation median {statistics.median(r["gen_s"] for r in rows.values()):.1f} s)')
+    return 0
+
+
+if __name__ == '__main__':
+    sys.exit(main())

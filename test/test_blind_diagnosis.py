@@ -1,0 +1,56 @@
+"""Blind verdicts: ``mkm diagnose`` on pulses from test/blind/ (written apart from mkm_ros).
+
+One test per case at the CI seed (MKM_BLIND_SEED, default 1), run as a user runs it:
+``mkm diagnose --acd case.csv --json out.json`` at the default budget. Each asserts the verdict,
+the name and every fitted parameter with a tolerance (test/blind/score.py states the rules,
+test/blind/cases.py the tolerances). A case the method gets wrong at the CI seed is a strict
+xfail whose reason is the measured wrong verdict: the test fails on a regression and on an
+improvement alike. At another seed no case is marked (benchmarks/bench_blind.py scores all).
+"""
+import json
+import os
+
+import pytest
+
+from blind import cases, score
+from mkm_ros.cli.main import main
+
+CI_SEED = 1
+SEED = int(os.environ.get('MKM_BLIND_SEED', CI_SEED))
+# measured at seed 1 (benchmarks/bench_blind.py): what the method says where it is wrong
+WRONG_AT_CI_SEED = {
+}
+
+
+def _params():
+    for case in cases.CASES:
+        marks = ()
+        if SEED == CI_SEED and case.name in WRONG_AT_CI_SEED:
+            marks = (pytest.mark.xfail(strict=True, reason=WRONG_AT_CI_SEED[case.name]),)
+        yield pytest.param(case, id=case.name, marks=marks)
+
+
+def diagnose(case, seed, folder):
+    """(JSON or None, exit code, tolerances) of ``mkm diagnose`` on the case's CSV."""
+    csv, out = folder / f'{case.name}.csv', folder / f'{case.name}.json'
+    built = cases.generate(case, seed, csv)['built']
+    code = main(['diagnose', '--acd', str(csv), '--json', str(out), '--quiet'])
+    result = json.loads(out.read_text()) if out.exists() else None
+    return result, code, built.tolerances
+
+
+@pytest.mark.filterwarnings('ignore')
+@pytest.mark.parametrize('case', list(_params()))
+def test_blind_case_gets_its_verdict(case, tmp_path, capsys):
+    result, code, tolerances = diagnose(case, SEED, tmp_path)
+    capsys.readouterr()
+    right, said = score.judge(case, tolerances, result, code)
+    want = {'null': 'none_needed', 'short': 'insufficient_data and exit 2',
+            'nofloor': 'unexplained (no floor: never none_needed)',
+            'library': f'{case.expect} (explained or partially), parameters in tolerance',
+            'outside': 'unexplained or partially_explained, or only ' + '/'.join(case.allowed)}
+    assert right, f'{case.name} at seed {SEED}: said {said}; wanted {want[case.kind]}'
+    if result is not None and case.kind != 'short':
+        base, ext = result['baseline'], result['extended']
+        assert base['error'] <= base['pso_error'] + 1e-9  # the "before" is the best linear
+        assert ext['error'] <= base['error'] + 1e-9  # an extended model nests the chain
