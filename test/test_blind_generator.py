@@ -83,9 +83,11 @@ def test_element_laws_do_what_their_docstring_says():
     veh = truth.Vehicle([1.0, 1.0], [1e6, 1e6], [0.0, 0.0],
                         truth.Laws(2, fold_N=[5e4, 0.0], plastic_ratio=[0.0, 20.0],
                                    elastic_share=[0.0, 0.1]))
-    zero = np.zeros(2)
-    f = truth.element_forces(veh, np.array([0.1, 0.1]), zero, np.array([0.1, 0.1]))
+    zero, d, top = np.zeros(2), np.array([0.1, 0.1]), np.array([0.1, 0.1])
+    f = truth.element_forces(veh, d, np.ones(2), top)  # loading: the fold adds its force
     assert f[0] == pytest.approx(1e5 + 5e4, rel=1e-3) and f[1] == pytest.approx(1e5)
+    back = truth.element_forces(veh, d, -np.ones(2), top)  # unloading: the fold gives nothing
+    assert back[0] == pytest.approx(1e5, rel=1e-3)
     back = truth.element_forces(veh, np.array([0.1, 0.099]), zero, np.array([0.1, 0.1]))[1]
     assert 1e5 - back == pytest.approx(0.9 * 20 * 1e6 * 0.001 + 0.1 * 1e6 * 0.001, rel=1e-6)
 

@@ -118,13 +118,13 @@ def _effect(case: Case, veh: truth.Vehicle, acq, quarter: float, rng) -> tuple[d
         return ({'fold_N': law.fold_N},
                 {'plateau_force_N': (0.3 * law.fold_N.min(), 4.0 * law.fold_N.max())})
     if case.effect == 'power':
-        law.stiff_ref_m = rng.uniform(0.7, 1.2, n) * travel
-        law.stiff_pow = rng.uniform(1.5, 2.5, n)
+        law.stiff_ref_m = rng.uniform(0.5, 0.8, n) * travel
+        law.stiff_pow = rng.uniform(2.0, 3.0, n)
         return {'stiff_ref_m': law.stiff_ref_m}, {'onset_m': (0.0, 1.2 * travel.max())}
     if case.effect == 'gap':
         hit = rng.choice(n, size=2, replace=False)
-        law.gap_m[hit] = rng.uniform(0.4, 0.7, 2) * travel[hit]
-        law.gap_N_per_m15[hit] = rng.uniform(3.0, 6.0, 2) * k[hit] / np.sqrt(travel[hit])
+        law.gap_m[hit] = rng.uniform(0.3, 0.5, 2) * travel[hit]
+        law.gap_N_per_m15[hit] = rng.uniform(6.0, 12.0, 2) * k[hit] / np.sqrt(travel[hit])
         gaps = law.gap_m[hit]
         return {'gap_m': gaps}, {'onset_m': (0.25 * gaps.min(), 4.0 * gaps.max())}
     if case.effect == 'plastic':
@@ -133,18 +133,19 @@ def _effect(case: Case, veh: truth.Vehicle, acq, quarter: float, rng) -> tuple[d
         eff = (1.0 - law.elastic_share) * law.plastic_ratio + law.elastic_share
         return {'unload_ratio': eff}, {'unload_ratio': (0.25 * eff.min(), 4.0 * eff.max())}
     if case.effect == 'rate':
-        law.rate_ref_mps = rng.uniform(0.3, 1.0, n) * case.v0_mps
+        law.rate_ref_mps = rng.uniform(0.15, 0.5, n) * case.v0_mps
         law.rate_q = rng.uniform(2.0, 4.0, n)
         veh.k = 0.7 * k
         return {'rate_q': law.rate_q}, {'rate_gain': (0.02, 10.0)}
     if case.effect == 'damper':
         law.damp_pow = rng.uniform(1.6, 2.0, n)
-        veh.c = rng.uniform(0.4, 0.7, n) * force / case.v0_mps ** law.damp_pow
+        law.damp_pow_c = rng.uniform(0.8, 1.2, n) * force / case.v0_mps ** law.damp_pow
+        veh.c = 0.25 * veh.c  # a little structural damping stays linear
         return ({'damp_pow': law.damp_pow},
                 {'rate_exponent': (max(0.0, law.damp_pow.min() - 1.6),
                                    law.damp_pow.max() - 1.0 + 0.6)})
     if case.effect == 'delay':
-        acq.delay_s = float(rng.uniform(0.004, 0.009))
+        acq.delay_s = float(rng.uniform(0.008, 0.014))
         return ({'delay_s': acq.delay_s},
                 {'offset_s': (acq.delay_s - 0.0015, acq.delay_s + 0.0015)})
     return _outside(case, veh, quarter, force, travel, rng)
@@ -163,7 +164,7 @@ def _outside(case: Case, veh: truth.Vehicle, quarter, force, travel, rng):
         veh.sensor = 0
         return {'mode_hz': hz}, {'frequency_hz': (hz - 4.0, hz + 4.0)}
     if case.effect == 'detach':
-        share = rng.uniform(0.08, 0.15)
+        share = rng.uniform(0.12, 0.20)
         side = share * case.mass_kg
         veh.m[-1] -= side
         k_s = side * (2.0 * np.pi * rng.uniform(150.0, 250.0)) ** 2  # a stiff, damped mount
@@ -212,10 +213,10 @@ def generate(case: Case, seed: int, path) -> dict:
     rng = np.random.default_rng([seed, 7, sum(map(ord, case.name))])
     dt = acquire.fine_dt(b.acq)
     run = truth.crash(b.vehicle, case.v0_mps, b.acq.post_s + 0.01, dt)
-    if case.kind == 'short':  # end the record 5 ms after the pulse has died out
+    if case.kind == 'short':  # end the record as the pulse falls through 20 % of its peak
         a = np.abs(run['accel_mps2'])
-        last = np.flatnonzero(a >= 0.05 * a.max())[-1]
-        b.acq.post_s = float(run['t_s'][last]) + 0.005
+        last = np.flatnonzero(a >= 0.2 * a.max())[-1]
+        b.acq.post_s = float(run['t_s'][last])
     rec = acquire.deliver(run['t_s'], run['accel_mps2'], b.acq, rng)
     acquire.write_csv(path, rec, b.acq, case.v0_mps, b.vehicle.total_kg,
                       f'blind case {case.name}, seed {seed}')

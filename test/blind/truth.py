@@ -24,6 +24,7 @@ import numpy as np
 from scipy.integrate import solve_ivp
 
 FOLD_WIDTH_M = 0.004  # a fold's force builds up over the first 4 mm of crush
+FOLD_RATE_MPS = 0.05  # ...and fades as the crush rate falls through 5 cm/s
 HERTZ_POWER = 1.5  # contact of blunt bodies: force grows with the overlap to the 3/2
 MAX_STEP_S = 2e-4  # the integrator steps over no law's kink by more than 0.2 ms
 
@@ -32,12 +33,15 @@ MAX_STEP_S = 2e-4  # the integrator steps over no law's kink by more than 0.2 ms
 class Laws:
     """Per-element law terms (arrays of the element count, 0 where unused).
 
-    fold_N: folding force added to k d while compressed; stiff_ref_m, stiff_pow: spring
-    k d (1 + (d/ref)^pow); gap_m, gap_N_per_m15: closing-gap contact K max(d - gap, 0)^1.5;
+    fold_N: folding force added to k d while the element is compressed further (a fold does
+    work and gives none back: it drops out as the crush rate turns negative);
+    stiff_ref_m, stiff_pow: spring k d (1 + (d/ref)^pow);
+    gap_m, gap_N_per_m15: closing-gap contact K max(d - gap, 0)^1.5;
     plastic_ratio: unloading slope / k of the plastic part (0: elastic), elastic_share: the
     part of k that stays elastic; rate_ref_mps, rate_q: spring times 1 + (|r|/ref)^(1/q);
-    damp_pow: damper c r0 sign(r) |r/r0|^pow (0: linear); poly_a, poly_b: spring
-    k d (1 - a x + b x^2) with x = d / poly_ref_m.
+    damp_pow, damp_pow_c: a power-law damper damp_pow_c r0 sign(r) |r/r0|^pow beside the
+    linear c r (0: none); poly_a, poly_b, poly_ref_m: spring k d (1 - a x + b x^2) with
+    x = d / poly_ref_m.
     """
 
     n: int
@@ -51,6 +55,7 @@ class Laws:
     rate_ref_mps: np.ndarray = None
     rate_q: np.ndarray = None
     damp_pow: np.ndarray = None
+    damp_pow_c: np.ndarray = None
     poly_a: np.ndarray = None
     poly_b: np.ndarray = None
     poly_ref_m: np.ndarray = None
@@ -131,12 +136,13 @@ def element_forces(veh: Vehicle, d, r, dmax):
     share = col(law.elastic_share)
     hysteretic = np.maximum(np.minimum(k * d, ku * (d - set_m)), 0.0)
     spring = np.where(plastic, (1.0 - share) * hysteretic + share * k * d, spring)
-    spring = spring + col(law.fold_N) * np.tanh(pos / FOLD_WIDTH_M)
+    loading = 0.5 * (1.0 + np.tanh(r / FOLD_RATE_MPS))
+    spring = spring + col(law.fold_N) * np.tanh(pos / FOLD_WIDTH_M) * loading
     spring = spring + col(law.gap_N_per_m15) * np.maximum(d - col(law.gap_m), 0.0) ** HERTZ_POWER
     powered = col(law.damp_pow) > 0
     r0 = 1.0  # m/s: the power-law damper's reference rate
-    damper = np.where(powered, c * r0 * np.sign(r) * (np.abs(r) / r0) **
-                      np.where(powered, col(law.damp_pow), 1.0), c * r)
+    damper = c * r + np.where(powered, col(law.damp_pow_c) * r0 * np.sign(r) * (np.abs(r) / r0)
+                              ** np.where(powered, col(law.damp_pow), 1.0), 0.0)
     return spring + damper
 
 
