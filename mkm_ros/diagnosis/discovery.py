@@ -32,7 +32,10 @@ LINEAR_TERMS = (0, 3)  # D and V: what the chain's own springs and dampers alrea
 
 
 def _features(d, v, dmax, crush: float) -> np.ndarray:
-    """The basis (T, N_TERMS) in SI units; the order of ``BASIS``."""
+    """Return the basis (T, N_TERMS) in SI units.
+
+    The order of ``BASIS``.
+    """
     load = (v > 0).astype(float)
     cols = [d, d ** 2, d ** 3, v, v * np.abs(v), np.sign(v), load * d,
             (1.0 - load) * (dmax - d)] + [np.maximum(d - g * crush, 0.0) for g in GAPS]
@@ -50,8 +53,11 @@ BASIS = (('D', 'N/m', 'crush'), ('D^2', 'N/m²', 'crush squared'),
 
 
 def implied_force(problem) -> dict | None:
-    """The structure's force (N, compressive positive), crush D (m) and its rate V (m/s) on the
-    model grid while the car is in contact; None when the data cannot give them."""
+    """Return the force the structure carries, its crush and crush rate, from the data.
+
+    The structure's force (N, compressive positive), crush D (m) and its rate V (m/s) on the
+    model grid while the car is in contact; None when the data cannot give them.
+    """
     tg = problem.target
     m = tg.mask
     dt = problem.scenario.dt_s
@@ -76,10 +82,11 @@ def implied_force(problem) -> dict | None:
 
 
 def discover(problem) -> dict | None:
-    """The sparse law of the implied force (module docstring), or None (no data, no law).
-    Returns {terms: [(index, coefficient)], crush, source, rmse_N, linear (only D and V: a
-    linear spring and damper, which the chain already has), formula_text, formula_symbols,
-    terms_json}."""
+    """Return the sparse law of the implied force (module docstring), or None (no data, no law).
+
+    Returns {terms: [(index, coefficient)], crush, source, rmse_N, linear (only D and V: a linear
+    spring and damper, which the chain already has), formula_text, formula_symbols, terms_json}.
+    """
     import pysindy as ps  # only the discovery step needs it
 
     data = implied_force(problem)
@@ -120,7 +127,7 @@ def discover(problem) -> dict | None:
 
 
 def describe(terms) -> dict:
-    """The law in words, in symbols and as JSON terms."""
+    """Return the law in words, in symbols and as JSON terms."""
     sym = ' + '.join(f'{c:.4g}*{BASIS[i][0]}' for i, c in terms).replace('+ -', '- ')
     words = '; '.join(f'{c:.4g} {BASIS[i][1]} x {BASIS[i][2]}' for i, c in terms)
     return {'formula_symbols': f'F = {sym}',
@@ -132,9 +139,12 @@ def describe(terms) -> dict:
 
 def discovered_force(t_s, h_s, x, v, delta, ddelta, k, c, params, state, element_out,
                      mass_out):
-    """gain·F(D, V, Dmax) between the body and the front mass (a force pair on m1 and mN),
+    """Apply the discovered law as a force pair between the body and the front mass.
+
+    gain·F(D, V, Dmax) between the body and the front mass (a force pair on m1 and mN),
     D = x1 - xN, V = v1 - vN. state = [Dmax, crush C, coefficient per term (N_TERMS),
-    substep limit] per row; params = [gain]."""
+    substep limit] per row; params = [gain].
+    """
     n = x.shape[1]
     dd = x[:, 0] - x[:, n - 1]
     vv = v[:, 0] - v[:, n - 1]
@@ -176,10 +186,12 @@ class DiscoveredLawKernel:
 
 
 class DiscoveredLaw(Effect):
-    """The law found by ``discover`` as an effect of the chain (module docstring): a data-
-    driven lumped force-crush law in the spirit of Kamal's body-to-barrier spring, its shape
-    from sparse identification (Brunton, Proctor, Kutz 2016, SINDy; de Silva et al. 2020,
-    pysindy)."""
+    """The law found by ``discover`` as an effect of the chain (module docstring).
+
+    A data-driven lumped force-crush law in the spirit of Kamal's body-to-barrier spring, its
+    shape from sparse identification (Brunton, Proctor, Kutz 2016, SINDy; de Silva et al. 2020,
+    pysindy).
+    """
 
     name = 'discovered'
     meaning = 'a force law of crush and crush rate found in the data by sparse regression'

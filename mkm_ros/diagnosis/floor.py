@@ -30,9 +30,12 @@ MIN_FLOOR_SAMPLES = 5.0  # fewer effective samples measure no floor (the limit w
 
 @dataclass
 class Floor:
-    """value_mps2: the floor (None when it cannot be measured); source: 'redundant_sensors',
+    """The floor a model cannot be expected to beat, and how it was measured.
+
+    value_mps2: the floor (None when it cannot be measured); source: 'redundant_sensors',
     'pretrigger' or 'none'; details: how it was found; warnings: one line each; n_eff: the
-    effective samples it was measured on (record length over correlation length)."""
+    effective samples it was measured on (record length over correlation length).
+    """
 
     value_mps2: float | None
     source: str
@@ -42,9 +45,12 @@ class Floor:
 
     @property
     def upper_mps2(self) -> float | None:
-        """The floor's one-sided CONFIDENCE upper limit: a standard deviation measured on n_eff
-        effective samples, sigma <= s sqrt(n_eff / chi2_(1 - CONFIDENCE)(n_eff)). A short
-        pre-trigger record measures its noise loosely; a residual within this is at the floor."""
+        """The floor's one-sided CONFIDENCE upper limit.
+
+        A standard deviation measured on n_eff effective samples, sigma <= s sqrt(n_eff / chi2_(1 -
+        CONFIDENCE)(n_eff)). A short pre-trigger record measures its noise loosely; a residual
+        within this is at the floor.
+        """
         if self.value_mps2 is None:
             return None
         n = max(self.n_eff, 1.0)
@@ -73,7 +79,10 @@ def _rms(x: np.ndarray) -> float:
 
 
 def redundant_floor(acd, t_end_s: float) -> Floor | None:
-    """The floor from redundant body accelerometers, or None when the data have none usable."""
+    """Return the floor from redundant body accelerometers, or None.
+
+    The floor from redundant body accelerometers, or None when the data have none usable.
+    """
     body = [ch for ch in getattr(acd, 'channels', ()) if ch.kind == 'body_accel']
     primaries = [ch for ch in body if ch.status != 'R']
     redundant = [ch for ch in body if ch.status == 'R']
@@ -116,8 +125,11 @@ def redundant_floor(acd, t_end_s: float) -> Floor | None:
 
 
 def measure_floor(acd, t_end_s: float, noise) -> Floor:
-    """The floor of ``acd`` over 0..t_end_s (s): redundant sensors, else the pre-trigger noise
-    (``noise``: residual.Noise from the pre-trigger record), else none."""
+    """Return the floor of ``acd`` over 0..t_end_s (s).
+
+    Redundant sensors, else the pre-trigger noise (``noise``: residual.Noise from the pre-trigger
+    record), else none.
+    """
     found = redundant_floor(acd, t_end_s)
     if found is not None and found.value_mps2 is not None:
         return found

@@ -7,7 +7,9 @@
 2. Floor and residual: the floor the data allow (diagnosis.floor: redundant sensors, else the
    pre-trigger record, else none) and the reference residual's structure (diagnosis.residual).
    A record with fewer than MIN_CORRELATIONS residual correlation lengths after the pulse is
-   ``insufficient_data``; a reference at the floor with a white residual needs no effect.
+   ``insufficient_data``. A reference at the floor with a white residual needs no effect
+   unless one of the library's is accepted all the same (step 4): a floor measured on a few
+   pre-trigger samples tests with little power, a named effect against the chain with more.
 3. Candidates: every library effect is fitted in the chain from its starts (the reference with
    the effect off and at its probes, the uniform chain at its first probe), all at once. An
    extended model that nothing moves beyond the effect switched off *is* the reference: every
@@ -46,9 +48,12 @@ PAIRS = 2  # the best accepted single is paired with this many runners-up
 
 def run_diagnosis(problem, *, effects=None, substeps: int = DEFAULT_SUBSTEPS, baseline=None,
                   progress: Callable[[str, int, int], None] | None = None) -> DiagnosisResult:
-    """Diagnose which effect of ``effects`` (default: the whole library) the linear chain of
+    """Diagnose which effect the linear chain of ``problem`` lacks.
+
+    Diagnose which effect of ``effects`` (default: the whole library) the linear chain of
     ``problem`` lacks. baseline: a FitResult of ``problem`` to reuse instead of fitting.
-    progress(stage, iteration, iterations) is called as the stages go."""
+    progress(stage, iteration, iterations) is called as the stages go.
+    """
     effects = tuple(library() if effects is None else effects)
     if not effects:
         raise InputError('effects: the library to diagnose with is empty')
@@ -77,12 +82,6 @@ def run_diagnosis(problem, *, effects=None, substeps: int = DEFAULT_SUBSTEPS, ba
         return DiagnosisResult(reference=reference, before=before, after=None, candidates=[],
                                extended=None, status='insufficient_data', message=short,
                                **context)
-    if floor.value_mps2 is not None and not before.structured:
-        clock['total_s'] = time.perf_counter() - start
-        status, message = verdict(before, None, None, [], reference, [], floor, anchor)
-        return DiagnosisResult(reference=reference, before=before, after=None, candidates=[],
-                               extended=None, status=status, message=message, **context)
-
     t0 = time.perf_counter()
     scales = probe_scales(problem, reference, before)
     singles = _fit_singles(linear, reference, effects, scales, progress, anchor)
@@ -108,7 +107,9 @@ def run_diagnosis(problem, *, effects=None, substeps: int = DEFAULT_SUBSTEPS, ba
 
     t0 = time.perf_counter()
     discovered = None
-    if chosen is None and not ambiguous:
+    # a before at the floor and white needs no law of its own: the library's effects were
+    # still tried (a loosely measured floor tests with little power, a named effect with more)
+    if chosen is None and not ambiguous and before.structured:
         law, discovered = _discovery(linear, reference, n_eff, progress)
         if law is not None:
             candidates.append(law)
@@ -148,8 +149,11 @@ def _accept(chosen, singles, problem, noise, times, floor):
 
 
 def _discovery(linear, reference: Candidate, n_eff: float, progress):
-    """The discovered law (diagnosis.discovery) fitted in the chain and judged like a library
-    effect; (candidate or None, its JSON or None)."""
+    """Fit and judge the discovered law in the chain like a library effect.
+
+    The discovered law (diagnosis.discovery) fitted in the chain and judged like a library
+    effect; (candidate or None, its JSON or None).
+    """
     found = discover(linear.problem)
     if found is None:
         return None, None
@@ -183,17 +187,23 @@ def _discovery(linear, reference: Candidate, n_eff: float, progress):
 
 
 def _anchor(problem) -> dict | None:
-    """The single-mass bilinear elasto-plastic model (fitting.anchor) as JSON, or None where
-    the scenario has no barrier (the anchor is a barrier model)."""
+    """Return the single-mass bilinear elasto-plastic model as JSON, or None.
+
+    The single-mass bilinear elasto-plastic model (fitting.anchor) as JSON, or None where
+    the scenario has no barrier (the anchor is a barrier model).
+    """
     if problem.scenario.kind != 'barrier':
         return None
     return fit_anchor(problem).to_json()
 
 
 def uniform_chain(problem) -> np.ndarray:
-    """k and c of a chain whose elements are alike and whose series stiffness is the data's
+    """Return k and c of a uniform chain of the single-mass equivalent stiffness.
+
+    k and c of a chain whose elements are alike and whose series stiffness is the data's
     single-mass equivalent k = m (v0 / C)² (C the dynamic crush), damped at UNIFORM_ZETA:
-    a start from physics, independent of any fit. Clipped into the bounds."""
+    a start from physics, independent of any fit. Clipped into the bounds.
+    """
     tg = problem.target
     mass = problem.chain.total_mass_kg
     v0 = problem.v0_mps
@@ -216,8 +226,10 @@ HELD_OUT = {'barrier_force': 'barrier_force_N'}
 
 
 def _make(models, xs) -> list[Candidate]:
-    """Candidates of models[i] at xs[i] (one batch simulation), with every figure: the
-    signals the objective does not weight are held out."""
+    """Candidates of models[i] at xs[i] (one batch simulation), with every figure.
+
+    The signals the objective does not weight are held out.
+    """
     sims = simulate_models(models, [np.atleast_2d(x) for x in xs])
     out = []
     for mdl, x, sim in zip(models, xs, sims):
@@ -238,7 +250,7 @@ def _make(models, xs) -> list[Candidate]:
 
 
 def _linear_refit(linear, starts, progress) -> Candidate:
-    """The best linear chain from the starts (each polished)."""
+    """Return the best linear chain from the starts (each polished)."""
     (x, _), = refit([linear], [np.array(starts)], progress=progress, label='linear refit')
     return _make([linear], [x])[0]
 
@@ -252,9 +264,12 @@ def _analysis(problem, cand: Candidate, noise, times, floor) -> res.ResidualAnal
 
 
 def too_short(problem, before) -> str | None:
-    """Why the record is too short to judge, or None: it must run on for MIN_CORRELATIONS
-    residual correlation lengths after the pulse (smoothed |a| over 5 ms above PULSE_LEVEL of
-    its peak), so the unloading and the rebound are seen and the residual tests have samples."""
+    """Why the record is too short to judge, or None.
+
+    It must run on for MIN_CORRELATIONS residual correlation lengths after the pulse (smoothed |a|
+    over 5 ms above PULSE_LEVEL of its peak), so the unloading and the rebound are seen and the
+    residual tests have samples.
+    """
     tg = problem.target
     t, a = tg.t_s[tg.mask], tg.accel_mps2[tg.mask]
     dt = t[1] - t[0]
@@ -294,8 +309,11 @@ def probe_scales(problem, reference: Candidate, before) -> dict:
 
 
 def anchor_chain(problem, anchor: dict | None) -> np.ndarray | None:
-    """k and c of a uniform chain whose series stiffness and damping are the anchor's (the
-    single-mass bilinear fit), clipped into the bounds; None without an anchor."""
+    """Return k and c of a uniform chain with the anchor's stiffness and damping.
+
+    k and c of a uniform chain whose series stiffness and damping are the anchor's (the
+    single-mass bilinear fit), clipped into the bounds; None without an anchor.
+    """
     if not anchor:
         return None
     e = problem.chain.n_elements
@@ -306,9 +324,12 @@ def anchor_chain(problem, anchor: dict | None) -> np.ndarray | None:
 
 def _fit_singles(linear, reference: Candidate, effects, scales, progress,
                  anchor: dict | None = None) -> list[Candidate]:
-    """Every effect in the chain from its starts: the reference (effect off and at its probes),
-    the uniform chain and the anchor's chain (at the first probe; an unloading ratio at the
-    anchor's), each model's short swarm, then all models refitted in one batch LM."""
+    """Every effect in the chain from its starts.
+
+    The reference (effect off and at its probes), the uniform chain and the anchor's chain (at the
+    first probe; an unloading ratio at the anchor's), each model's short swarm, then all models
+    refitted in one batch LM.
+    """
     uniform = uniform_chain(linear.problem)
     from_anchor = anchor_chain(linear.problem, anchor)
     models, starts = [], []
@@ -332,8 +353,10 @@ def _fit_singles(linear, reference: Candidate, effects, scales, progress,
 
 
 def _nest(cand: Candidate, reference: Candidate) -> None:
-    """An extended model nests the linear chain: if its fit ended above the reference, the
-    effect switched off (= the reference) is what it is."""
+    """Keep the reference where the extended fit ended above it (nesting).
+
+    If its fit ended above the reference, the effect switched off (= the reference) is what it is.
+    """
     if cand.error > reference.error:
         cand.switched_off = True
         x = cand.model.vector(reference.x)
@@ -349,7 +372,10 @@ def _nest(cand: Candidate, reference: Candidate) -> None:
 
 
 def _choose(singles) -> tuple[Candidate | None, list[Candidate]]:
-    """The best qualified single, unless another explains the residual as well (ambiguous)."""
+    """Return the best qualified single, unless it is ambiguous.
+
+    The best qualified single, unless another explains the residual as well (ambiguous).
+    """
     qualified = sorted((c for c in singles if c.qualified), key=lambda c: c.error)
     if not qualified:
         return None, []
@@ -366,10 +392,13 @@ def _choose(singles) -> tuple[Candidate | None, list[Candidate]]:
 
 
 def _pairs(chosen: Candidate, singles, reference, n_eff: float, progress):
-    """``chosen`` with each of the PAIRS best other singles that gain anything on their own
+    """Pair the chosen effect with its runners-up; keep a pair only if it earns its place.
+
+    ``chosen`` with each of the PAIRS best other singles that gain anything on their own
     (an effect may matter only beside another), next to ``chosen`` alone refitted with the same
     effort; a pair is kept only if it beats both that single and the other effect's single by
-    the same rules."""
+    the same rules.
+    """
     others = sorted((c for c in singles if c is not chosen and not c.switched_off
                      and c.gain > 0.01), key=lambda c: c.error)[:PAIRS]
     if not others:

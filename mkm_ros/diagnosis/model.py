@@ -25,14 +25,20 @@ DEFAULT_SUBSTEPS = 4  # stepping substeps: converged to ~0.5 m/s² for the libra
 
 
 def data_cfc(problem) -> int | None:
-    """CFC class the ACD acceleration was filtered with (metadata 'accel_cfc'), if the model grid
-    is fine enough to apply it to the model too; None otherwise (``fitting.objective``)."""
+    """Return the CFC class the ACD acceleration was filtered with, if usable.
+
+    CFC class the ACD acceleration was filtered with (metadata 'accel_cfc'), if the model grid
+    is fine enough to apply it to the model too; None otherwise (``fitting.objective``).
+    """
     return model_cfc(problem.acd.metadata.get('accel_cfc'), problem.scenario.dt_s)
 
 
 def body_curve(problem, sim) -> np.ndarray:
-    """Model body accelerations (P, T) of a response, filtered as the objective filters them
-    (like the data channel), m/s²."""
+    """Return the model body accelerations of a response, filtered like the data.
+
+    Model body accelerations (P, T) of a response, filtered as the objective filters them
+    (like the data channel), m/s².
+    """
     cfc = problem.target.signals['body_accel'].cfc
     return problem.objective.model_signal('body_accel', sim.a, None, cfc)
 
@@ -128,8 +134,11 @@ class ExtendedModel:
 
 
 def simulate_models(models, xs) -> list[SimResult]:
-    """Responses of several extended models of one problem in as few batch runs as possible
-    (``simulate_chains``), the body accelerations then CFC filtered in one call."""
+    """Simulate several extended models of one problem in few batch runs.
+
+    Responses of several extended models of one problem in as few batch runs as possible
+    (``simulate_chains``), the body accelerations then CFC filtered in one call.
+    """
     first = models[0]
     for mdl in models:
         if mdl.problem is not first.problem or mdl.cfc != first.cfc:

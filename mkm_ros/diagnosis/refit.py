@@ -74,8 +74,11 @@ def _prune(active: list[Start], keep: int) -> list[Start]:
 
 
 def _jacobians(models, active: list[Start]) -> None:
-    """Forward-difference Jacobians (search space, inwards at the upper bound) of the starts
-    that need one, in one batch run."""
+    """Return forward-difference Jacobians of the starts in the search space.
+
+    Forward-difference Jacobians (search space, inwards at the upper bound) of the starts
+    that need one, in one batch run.
+    """
     need = [s for s in active if s.jac is None or s.age >= REFRESH]
     if not need:
         return
@@ -139,8 +142,11 @@ def _accept(models, active, trials) -> None:
 
 
 def _scatter(model, rows: np.ndarray, count: int, rng) -> np.ndarray:
-    """``count`` particles: the rows first, then points scattered around them in turn (SPREAD
-    decades for log dimensions, SPREAD of the range for the others), inside the bounds."""
+    """``count`` particles.
+
+    The rows first, then points scattered around them in turn (SPREAD decades for log dimensions,
+    SPREAD of the range for the others), inside the bounds.
+    """
     lo, hi = model.to_search(model.lower), model.to_search(model.upper)
     z = model.to_search(rows[:count])
     log = np.array(model.log_space, bool)
@@ -154,9 +160,13 @@ def _scatter(model, rows: np.ndarray, count: int, rng) -> np.ndarray:
 
 def swarm_starts(models, starts, seed: int | None, progress: Callable | None = None,
                  label: str = 'swarm') -> list[np.ndarray]:
-    """A short local PSO of every model around its starts, all swarms in one batch per move;
-    returns per model the LM starts: the swarm's best first, then the starts themselves (a
-    swarm this short does not always reach the basin a start's own descent finds)."""
+    """Run a short local PSO of every model around its starts.
+
+    A short local PSO of every model around its starts, all swarms in one batch per move.
+
+    returns per model the LM starts: the swarm's best first, then the starts themselves (a swarm
+    this short does not always reach the basin a start's own descent finds).
+    """
     problem = models[0].problem
     rng = np.random.default_rng(None if seed is None else seed + 7919)
     swarms = []
@@ -177,8 +187,10 @@ def swarm_starts(models, starts, seed: int | None, progress: Callable | None = N
 def refit(models, starts, *, iterations: int = ITERATIONS, prune=PRUNE,
           progress: Callable | None = None,
           label: str = 'refit') -> list[tuple[np.ndarray, float]]:
-    """LM of every model from its starts (starts[i]: (M_i, D_i) parameter sets of models[i]);
-    returns the best (x, error) of each model. progress(label, iteration, iterations)."""
+    """LM of every model from its starts (starts[i]: (M_i, D_i) parameter sets of models[i]).
+
+    Returns the best (x, error) of each model. progress(label, iteration, iterations).
+    """
     every = _init(models, starts)
     active = list(every)
     for it in range(iterations):

@@ -66,7 +66,9 @@ class Noise:
 
 
 def estimate_noise(acd, dt_model_s: float, n: int) -> Noise:
-    """Noise level of the ACD channel from its pre-trigger samples, and the effective number
+    """Estimate the channel noise and the effective number of samples.
+
+    Noise level of the ACD channel from its pre-trigger samples, and the effective number
     of independent samples of the scored window.
 
     N_eff comes from the channel's CFC class (metadata 'accel_cfc', default 60): a channel
@@ -97,7 +99,10 @@ def estimate_noise(acd, dt_model_s: float, n: int) -> Noise:
 
 
 def model_signals(sim, index: int, mask: np.ndarray) -> dict[str, np.ndarray]:
-    """The model-derived signals of SIGNALS for parameter set ``index`` of ``sim``, on mask."""
+    """Return the model-derived signals of one parameter set on a mask.
+
+    The model-derived signals of SIGNALS for parameter set ``index`` of ``sim``, on mask.
+    """
     t = sim.t_s[mask]
     crush = sim.deformation_m[index][mask]
     rate = np.gradient(crush, t)
@@ -139,8 +144,11 @@ def _xcorr(r: np.ndarray, s: np.ndarray, lags: int) -> tuple[float, int]:
 
 @dataclass
 class Phase:
-    """The residual over one phase of the pulse: times (s), RMS (m/s²), share of the residual
-    energy, mean (m/s², > 0: the car decelerates less than the model)."""
+    """The residual over one phase of the pulse.
+
+    Times (s), RMS (m/s²), share of the residual energy, mean (m/s², > 0: the car decelerates less
+    than the model).
+    """
 
     start_s: float
     end_s: float
@@ -180,8 +188,11 @@ class ResidualAnalysis:
 
     @property
     def at_floor(self) -> bool:
-        """Residual RMS within FLOOR_FACTOR of the floor's upper confidence limit (False
-        without a floor)."""
+        """Tell whether the residual RMS is within the floor's allowance.
+
+        Residual RMS within FLOOR_FACTOR of the floor's upper confidence limit (False
+        without a floor).
+        """
         return (self.floor_upper_mps2 is not None
                 and self.rms_mps2 <= FLOOR_FACTOR * self.floor_upper_mps2)
 
@@ -231,7 +242,8 @@ def phase_times(t: np.ndarray, accel_data: np.ndarray, v0: float,
     """(time of dynamic crush, end of the rebound) of the data, s.
 
     The dynamic crush is the largest measured deformation (or of the integrated pulse); the
-    rebound ends where the data velocity v0 + integral of a reaches its minimum."""
+    rebound ends where the data velocity v0 + integral of a reaches its minimum.
+    """
     dt = np.diff(t, prepend=t[0])
     vel = v0 + np.cumsum(accel_data * dt)
     crush = deformation if deformation is not None else np.cumsum(vel * dt)
@@ -241,8 +253,11 @@ def phase_times(t: np.ndarray, accel_data: np.ndarray, v0: float,
 
 
 def correlation_length_s(r: np.ndarray, dt_s: float) -> float:
-    """First lag (s) at which the autocorrelation of r falls below 1/e (the record's length if
-    it never does)."""
+    """Return the correlation length (s) of a residual.
+
+    First lag (s) at which the autocorrelation of r falls below 1/e (the record's length if
+    it never does).
+    """
     x = np.asarray(r, float) - np.mean(r)
     n = x.size
     spec = np.fft.rfft(x, 2 * n)

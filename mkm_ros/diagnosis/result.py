@@ -117,7 +117,7 @@ class DiagnosisResult:
 
     @property
     def baseline_x(self) -> np.ndarray:
-        """k and c of the "before" (the linear reference), SI."""
+        """K and c of the "before" (the linear reference), SI."""
         return self.reference.x
 
     @property

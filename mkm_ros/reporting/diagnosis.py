@@ -56,7 +56,10 @@ def _num(v, fmt='.4g') -> str:
 
 
 def summary_lines(result) -> list[str]:
-    """The verdict, the floor, the candidates and the before/after figures, for a terminal."""
+    """Return the lines a terminal prints for a diagnosis.
+
+    The verdict, the floor, the candidates and the before/after figures, for a terminal.
+    """
     out = [f'diagnosis: {result.status}', f'  {result.message}', '',
            f'floor: {result.floor.describe()}']
     out += [f'warning: {w}' for w in result.warnings]
@@ -183,7 +186,7 @@ def write_report(result, folder) -> list[str]:
 
 
 def markdown(result, images: list[str]) -> str:
-    """The Markdown report of ``result`` referring to ``images``."""
+    """Return the Markdown report of ``result`` referring to ``images``."""
     lines = [f'# Diagnosis of {Path(result.problem.acd.source).name}', '',
              f'**{result.status.replace("_", " ")}**: {result.message}', '',
              f'Floor: {result.floor.describe()}.'] + [f'Warning: {w}' for w in result.warnings]

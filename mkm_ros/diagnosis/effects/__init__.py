@@ -27,7 +27,7 @@ def library() -> tuple[Effect, ...]:
 
 
 def get(name: str) -> Effect:
-    """The library effect called ``name`` (InputError naming the known ones otherwise)."""
+    """Return the library effect called ``name`` (InputError naming the known ones otherwise)."""
     for effect in LIBRARY:
         if effect.name == name:
             return effect

@@ -8,12 +8,14 @@ from mkm_ros.model.laws import compile_law
 
 
 def detach_force(t_s, h_s, x, v, delta, ddelta, k, c, params, state, element_out, mass_out):
-    """A share mu of the body mass m1 hangs on mounts of strength Fd (N). While attached it
-    decelerates with the body, so the mounts carry mu·f1 (f1 the linear force of the first
-    element on the body); once that exceeds Fd they break, for good, and the body carries on
-    as (1 - mu)·m1: its acceleration -f1/((1 - mu)·m1) is the chain's -f1/m1 plus an extra
-    force -g = -f1·mu/(1 - mu) on m1 (mass_out). state = [broken (0/1), gain mu/(1 - mu)
-    limited for the substep, f1 at which the mounts break (N)] per row."""
+    """Apply the detaching mass: a share mu of m1 hangs on mounts of strength Fd (N).
+
+    While attached it decelerates with the body, so the mounts carry mu·f1 (f1 the linear force of
+    the first element on the body); once that exceeds Fd they break, for good, and the body carries
+    on as (1 - mu)·m1: its acceleration -f1/((1 - mu)·m1) is the chain's -f1/m1 plus an extra force
+    -g = -f1·mu/(1 - mu) on m1 (mass_out). state = [broken (0/1), gain mu/(1 - mu) limited for the
+    substep, f1 at which the mounts break (N)] per row.
+    """
     f1 = k[:, 0] * delta[:, 0] + c[:, 0] * ddelta[:, 0]
     state[:, 0] = np.where(f1 > state[:, 2], 1.0, state[:, 0])
     mass_out[:, 0] -= np.where(state[:, 0] > 0.0, state[:, 1] * f1, 0.0)
@@ -38,9 +40,11 @@ class DetachingMassLaw:
 
 
 class DetachingMass(Effect):
-    """A mass that separates from the structure during the crash: engine or battery mounts
-    that shear (Huang 2002 ch. 5, engine mount separation; Kamal 1970's lumped masses on
-    breakable mounts). The body then decelerates as a lighter mass."""
+    """A mass that separates from the structure during the crash.
+
+    Engine or battery mounts that shear (Huang 2002 ch. 5, engine mount separation; Kamal 1970's
+    lumped masses on breakable mounts). The body then decelerates as a lighter mass.
+    """
 
     name = 'detaching_mass'
     meaning = ('detaching mass: part of the body mass (engine, battery, cargo) tears off its '

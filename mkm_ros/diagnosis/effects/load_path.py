@@ -8,8 +8,11 @@ from mkm_ros.model.laws import compile_law
 
 
 def span_start(mass_names, n_masses: int) -> int:
-    """First mass of the second load path: the engine where the chain names one (Kamal's engine
-    reaching the barrier), else the body (a path across the whole chain)."""
+    """First mass of the second load path.
+
+    The engine where the chain names one (Kamal's engine reaching the barrier), else the body (a
+    path across the whole chain).
+    """
     for i, name in enumerate(mass_names):
         if 'engine' in name.lower() and i < n_masses - 1:
             return i
@@ -18,9 +21,12 @@ def span_start(mass_names, n_masses: int) -> int:
 
 def load_path_force(t_s, h_s, x, v, delta, ddelta, k, c, params, state, element_out,
                     mass_out):
-    """A spring k2 (N/m) between mass a and the front mass that engages once their approach
+    """Apply the second load path: a spring that engages after a gap.
+
+    A spring k2 (N/m) between mass a and the front mass that engages once their approach
     D = x_a - x_N exceeds a gap g (m): F = k2·max(D - g, 0), compressive only, as a force pair
-    on masses a and N (mass_out). state = [gap, k2 limited for the substep, a] per row."""
+    on masses a and N (mass_out). state = [gap, k2 limited for the substep, a] per row.
+    """
     n = x.shape[1]
     a = int(state[0, 2])
     f = state[:, 1] * np.maximum(x[:, a] - x[:, n - 1] - state[:, 0], 0.0)
@@ -48,10 +54,13 @@ class SecondLoadPathLaw:
 
 
 class SecondLoadPath(Effect):
-    """Kamal's lumped-mass model (Kamal 1970, SAE 700414) gives the engine its own spring to
+    """A second load path from the engine to the front, engaging after a gap.
+
+    Kamal's lumped-mass model (Kamal 1970, SAE 700414) gives the engine its own spring to
     the barrier, engaging once the structure in front of it has crushed; piecewise-linear
     gap springs in Munyazikwiye, Karimi, Robbersmyr 2017; Huang 2002 ch. 4 (engine and
-    firewall stack-up)."""
+    firewall stack-up).
+    """
 
     name = 'second_load_path'
     meaning = ('second load path: a parallel element (the engine block reaching the barrier '

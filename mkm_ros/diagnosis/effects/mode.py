@@ -10,11 +10,14 @@ from mkm_ros.model.simulate import SimResult
 
 
 def oscillator_response(accel: np.ndarray, dt_s: float, freq_hz, zeta) -> np.ndarray:
-    """Absolute acceleration (P, T) of a light mass on a spring and damper (natural frequency
+    """Return the acceleration of a base-excited oscillator on the body.
+
+    Absolute acceleration (P, T) of a light mass on a spring and damper (natural frequency
     freq_hz, damping ratio zeta, (P,) each) whose base moves with ``accel`` (P, T), m/s², from
     rest at t = 0: H(s) = (2ζωs + ω²) / (s² + 2ζωs + ω²), discretised by the bilinear
     transform prewarped at ω (exact at the resonance). Hand-written because every set has its
-    own coefficients and one recursion over time serves the whole batch."""
+    own coefficients and one recursion over time serves the whole batch.
+    """
     w = 2.0 * np.pi * np.asarray(freq_hz, float).reshape(-1, 1)
     z = np.asarray(zeta, float).reshape(-1, 1)
     kk = w / np.tan(w * dt_s / 2.0)
@@ -35,12 +38,15 @@ def oscillator_response(accel: np.ndarray, dt_s: float, freq_hz, zeta) -> np.nda
 
 
 class StructuralMode(Effect):
-    """A body-mounted mass on a spring (the substructure the accelerometer sits on: floor pan,
+    """A structural mode: the accelerometer on a sprung substructure of the body.
+
+    A body-mounted mass on a spring (the substructure the accelerometer sits on: floor pan,
     seat crossmember), driven by the body's motion; a share of the measured signal rings at the
     mode's frequency. Lumped-mass practice: Kamal 1970 ("Analysis and simulation of vehicle to
     barrier impact", SAE 700414) adds body-mounted masses on springs; Huang 2002 ch. 2 and 5 on
     the 20-30 Hz folding and ringing of measured pulses. The sensor structure is light against
-    the body, so it does not act back on the chain."""
+    the body, so it does not act back on the chain.
+    """
 
     name = 'structural_mode'
     meaning = ('structural mode: the accelerometer sits on body structure that rings on a '

@@ -8,9 +8,12 @@ from mkm_ros.model.laws import compile_law
 
 
 def rate_force(t_s, h_s, x, v, delta, ddelta, k, c, params, state, element_out, mass_out):
-    """Strain-rate hardening: the damping force c·ddelta grows to
-    c·ddelta·(1 + g·(|ddelta|/v0)^n), n < 1 the Cowper-Symonds form (1/q), n = 1 quadratic
-    damping. state = [g·c (E), substep limit of its damping (E), 1/v0 (1), n (1)]."""
+    """Strain-rate hardening.
+
+    The damping force c·ddelta grows to c·ddelta·(1 + g·(|ddelta|/v0)^n), n < 1 the Cowper-Symonds
+    form (1/q), n = 1 quadratic damping. state = [g·c (E), substep limit of its damping (E), 1/v0
+    (1), n (1)].
+    """
     e = delta.shape[1]
     gain = (np.abs(ddelta) * state[:, 2 * e:2 * e + 1]) ** state[:, 2 * e + 1:]
     element_out += state[:, :e] * ddelta * gain / np.maximum(1.0, state[:, e:2 * e] * gain)
@@ -34,8 +37,11 @@ class RateDependentDampingLaw:
 
 
 class RateDependentDamping(Effect):
-    """Quadratic (velocity-squared) damping of crushing structure, the lumped form of strain-
-    rate hardening (Cowper-Symonds in Huang 2002 ch. 4; Pawlus et al. 2010 on damping laws)."""
+    """Rate-dependent damping: the damper force grows with the crush rate.
+
+    Quadratic (velocity-squared) damping of crushing structure, the lumped form of strain-
+    rate hardening (Cowper-Symonds in Huang 2002 ch. 4; Pawlus et al. 2010 on damping laws).
+    """
 
     name = 'rate_dependent_damping'
     meaning = ('rate-dependent damping (strain-rate effect): the damping force grows faster '

@@ -9,21 +9,27 @@ from mkm_ros.model.laws import compile_law
 
 def progressive_force(t_s, h_s, x, v, delta, ddelta, k, c, params, state, element_out,
                       mass_out):
-    """Bottoming out: beyond an onset compression d0 (m, one for all elements) an element
-    carries b·k·d0·((delta - d0)/d0)^n more, elastically: a stiffness step (n = 1) or a
-    hardening power law (n > 1). state = [d0 (1), n (1), b·k limited for the substep (E)]."""
+    """Bottoming out.
+
+    Beyond an onset compression d0 (m, one for all elements) an element carries b·k·d0·((delta -
+    d0)/d0)^n more, elastically: a stiffness step (n = 1) or a hardening power law (n > 1). state =
+    [d0 (1), n (1), b·k limited for the substep (E)].
+    """
     d0 = state[:, :1]
     over = np.maximum(delta - d0, 0.0) / d0
     element_out += state[:, 2:] * d0 * over ** state[:, 1:2]
 
 
 def plateau_force(t_s, h_s, x, v, delta, ddelta, k, c, params, state, element_out, mass_out):
-    """Rails folding at a nearly constant force: an elastic-plastic spring with linear
-    hardening. The spring force k·(delta - dp) of an element is elastic up to the plateau force
-    F (N, one value for every element, as for elements in series); beyond it the element
-    crushes with the tangent stiffness h·k (h = 0: a flat plateau), its permanent set dp
-    growing as dp = (1 - h)(delta - F/k); below it, it unloads and reloads elastically with k.
-    state = [dp (E), F/k (E), h (1)]; the law cancels part of k: stable without a limit."""
+    """Rails folding at a nearly constant force.
+
+    An elastic-plastic spring with linear hardening. The spring force k·(delta - dp) of an element
+    is elastic up to the plateau force F (N, one value for every element, as for elements in
+    series); beyond it the element crushes with the tangent stiffness h·k (h = 0: a flat plateau),
+    its permanent set dp growing as dp = (1 - h)(delta - F/k); below it, it unloads and reloads
+    elastically with k. state = [dp (E), F/k (E), h (1)]; the law cancels part of k: stable without
+    a limit.
+    """
     e = delta.shape[1]
     dp = np.maximum(state[:, :e], (1.0 - state[:, 2 * e:]) * (delta - state[:, e:2 * e]))
     state[:, :e] = dp
@@ -61,9 +67,12 @@ class CrushForcePlateauLaw:
 
 
 class ProgressiveStiffness(Effect):
-    """Piecewise-linear stiffening beyond a crush threshold (Munyazikwiye, Karimi, Robbersmyr
+    """Progressive stiffness: elements stiffen beyond an onset compression.
+
+    Piecewise-linear stiffening beyond a crush threshold (Munyazikwiye, Karimi, Robbersmyr
     2017, "A mathematical model for vehicle-occupant frontal crash using genetic algorithm";
-    Huang 2002 ch. 4: the engine reaching the firewall, bottoming out)."""
+    Huang 2002 ch. 4: the engine reaching the firewall, bottoming out).
+    """
 
     name = 'progressive_stiffness'
     meaning = ('progressive stiffness (bottoming out): an element stiffens beyond an onset '
@@ -91,10 +100,13 @@ class ProgressiveStiffness(Effect):
 
 
 class CrushForcePlateau(Effect):
-    """Elastic-plastic elements with linear hardening (bilinear, the standard 1-D plasticity
+    """A crush-force plateau: elements fold at a nearly constant force.
+
+    Elastic-plastic elements with linear hardening (bilinear, the standard 1-D plasticity
     law): axial folding of thin-walled rails at a nearly constant mean crush force (Huang 2002
     ch. 4; Pawlus et al. 2010); a flat plateau at h = 0, a folding force plus a stiffness above
-    it at h > 0."""
+    it at h > 0.
+    """
 
     name = 'crush_force_plateau'
     meaning = ('crush force plateau: structure folding at a roughly constant force while an '

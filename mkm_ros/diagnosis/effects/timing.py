@@ -10,8 +10,11 @@ from mkm_ros.model.simulate import SimResult
 
 
 class TimeOffset(Effect):
-    """A trigger or time-zero error (SAE J211 time zero: first contact): the whole response is
-    delayed by tau. Its residual signature is the time derivative of the pulse."""
+    """A trigger or time-zero error (SAE J211 time zero: first contact).
+
+    The whole response is delayed by tau. Its residual signature is the time derivative of the
+    pulse.
+    """
 
     name = 'time_offset'
     meaning = "time-zero offset: first contact happens a little after (or before) the data's t = 0"
@@ -28,8 +31,11 @@ class TimeOffset(Effect):
         return self.clip(np.array([[-0.5 * onset], [0.5 * onset], [onset]]))
 
     def transform(self, sim: SimResult, params: np.ndarray) -> SimResult:
-        """The response delayed by tau = params[:, 0] (s): free flight at v0 before contact, the
-        model's motion after it; positions keep the data's origin (the body at t = 0)."""
+        """Return the response delayed by tau = params[:, 0] (s).
+
+        Free flight at v0 before contact, the model's motion after it; positions keep the data's
+        origin (the body at t = 0).
+        """
         tau = np.asarray(params, float).reshape(-1)
         t = sim.t_s
         dt = t[1] - t[0]

@@ -8,11 +8,14 @@ from mkm_ros.model.laws import compile_law
 
 
 def plastic_force(t_s, h_s, x, v, delta, ddelta, k, c, params, state, element_out, mass_out):
-    """Elasto-plastic spring: load along k·delta, track the largest compression dmax, unload
-    and reload along ku = r·k from (dmax, k·dmax); no tension: while the spring part is not
-    compressive the element carries no force (an open gap), and the element never pulls.
-    state = [dmax (E), ku (E), limit (E)]: only the added unloading stiffness needs the
-    stability limit (cancelling k and c is stable in the exponential integrator)."""
+    """Elasto-plastic spring.
+
+    Load along k·delta, track the largest compression dmax, unload and reload along ku = r·k from
+    (dmax, k·dmax); no tension: while the spring part is not compressive the element carries no
+    force (an open gap), and the element never pulls. state = [dmax (E), ku (E), limit (E)]: only
+    the added unloading stiffness needs the stability limit (cancelling k and c is stable in the
+    exponential integrator).
+    """
     e = delta.shape[1]
     dmax = np.maximum(state[:, :e], delta)
     state[:, :e] = dmax
@@ -40,10 +43,13 @@ class PlasticUnloadingLaw:
 
 
 class PlasticUnloading(Effect):
-    """Elasto-plastic unloading (Pawlus, Karimi, Robbersmyr 2010, "Development of lumped-
+    """Plastic unloading: elements unload along a steeper line, no tension.
+
+    Elasto-plastic unloading (Pawlus, Karimi, Robbersmyr 2010, "Development of lumped-
     parameter mathematical models for a vehicle localized impact"; Huang, "Vehicle Crash
     Mechanics" 2002, ch. 3 on restitution): a single mass on such a spring rebounds with
-    e = sqrt(k/ku) and keeps a permanent crush C(1 - e²)."""
+    e = sqrt(k/ku) and keeps a permanent crush C(1 - e²).
+    """
 
     name = 'plastic_unloading'
     meaning = ('elasto-plastic unloading: elements unload along a steeper stiffness and carry no '
