@@ -5,16 +5,23 @@ single refitted with the same effort) only if all hold:
 - its acceleration RMSE is at least MIN_GAIN below (10 %: a gain a re-fit alone does not give);
 - the BIC on the effective sample size, N_eff ln(RSS/N) + p ln N_eff, falls by at least
   -MAX_DELTA_BIC = 10 ("very strong" evidence on Kass and Raftery's scale);
+- no effect parameter ends on a bound of its search range other than the one that switches
+  the effect off (fitting.space's ON_BOUND_FRACTION): the law then wants to go beyond the
+  physical range its bounds state, so it is not this effect that the data show (a structural
+  mode pinned at its lowest frequency is a low-pass filter reshaping the pulse, not a mode);
 - the held-out signal (the barrier force when the data have it and the objective does not fit
   it) gets no worse than HELD_OUT_TOLERANCE of its data RMS: the same normalisation as the
   multi-signal objective (fitting.objective), so the tolerance does not shrink or grow with how
   badly the linear chain happens to fit it.
 Two accepted candidates within MIN_GAIN of each other are ambiguous and neither is accepted.
-A reference already at the floor with a white residual needs no effect: nothing is accepted.
+A reference at the floor with a white residual is ``none_needed`` only when no effect is
+accepted by these rules either (the floor's own test has little power on a short pre-trigger).
 """
 from __future__ import annotations
 
 import numpy as np
+
+from mkm_ros.fitting.space import ON_BOUND_FRACTION
 
 MIN_GAIN = 0.10
 MAX_DELTA_BIC = -10.0
@@ -28,8 +35,22 @@ def compare(cand, ref, n_eff: float) -> tuple[float, float]:
     return 1.0 - ratio, float(2.0 * n_eff * np.log(ratio) + extra * np.log(n_eff))
 
 
+def bound_hits(cand) -> list[str]:
+    """List the effect parameters of ``cand`` on a search bound that does not switch it off."""
+    _, eff = cand.model.split(cand.x)
+    out = []
+    for e in cand.effects:
+        for p, v in zip(e.params, eff[e.name][0]):
+            scale = np.log10 if p.log else (lambda z: z)
+            tol = ON_BOUND_FRACTION * (scale(p.upper) - scale(p.lower))
+            for bound in (p.lower, p.upper):
+                if abs(scale(v) - scale(bound)) <= tol and not np.isclose(bound, p.null):
+                    out.append(f'{e.name}.{p.name} = {v:.4g} {p.unit} ended on its search bound')
+    return out
+
+
 def judge(cand, ref, n_eff: float) -> tuple[bool, list[str]]:
-    """Does ``cand`` clearly improve on ``ref``? (gain, BIC on N_eff, held-out signals)."""
+    """Return does ``cand`` clearly improve on ``ref``? (gain, BIC on N_eff, held-out signals)."""
     gain, dbic = compare(cand, ref, n_eff)
     extra = cand.n_extra - ref.n_extra
     reasons, ok = [], True
@@ -41,6 +62,11 @@ def judge(cand, ref, n_eff: float) -> tuple[bool, list[str]]:
         ok = False
         reasons.append(f'BIC {dbic:+.1f} against {ref.name} on N_eff = {n_eff:.0f} for {extra} '
                        f'extra parameter(s), needs {MAX_DELTA_BIC:+.0f} or less')
+    hits = bound_hits(cand)
+    if hits:
+        ok = False
+        reasons.append('; '.join(hits) + ': the law wants to go beyond its physical range, so '
+                       'the data do not show this effect')
     for name, value in cand.held_out.items():
         was = ref.held_out.get(name)
         if was is None:
@@ -59,7 +85,7 @@ def judge(cand, ref, n_eff: float) -> tuple[bool, list[str]]:
 
 
 def anchor_note(reference, anchor: dict | None) -> str:
-    """A sentence when the 12-parameter chain loses to the single-mass bilinear model."""
+    """Return a sentence when the 12-parameter chain loses to the single-mass bilinear model."""
     if not anchor or anchor.get('error') is None or reference.error <= anchor['error']:
         return ''
     return (f' The linear chain ({reference.error:.2f} m/s², {reference.model.n_base} '
