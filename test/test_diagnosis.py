@@ -280,8 +280,13 @@ def test_white_noise_at_the_floor_is_unstructured_and_a_lobe_is_not():
     rng = np.random.default_rng(0)
     t = np.arange(300) * 1e-3
     sig = {'loading': (t < 0.07).astype(float)}
-    white = res.analyse(t, rng.standard_normal(300), sig, _noise(300), (0.07, 0.12), 1.0)
+    from mkm_ros.diagnosis.floor import Floor
+    limit = Floor(1.0, 'pretrigger', n_eff=30.0).limit_mps2(60.0)
+    assert 1.3 < limit < 1.6  # F(60, 30) at 99 %: the floor measured on 30 samples
+    white = res.analyse(t, rng.standard_normal(300), sig, _noise(300), (0.07, 0.12), 1.0, limit)
     assert white.white and white.at_floor and not white.structured
+    assert not res.analyse(t, 1.7 * rng.standard_normal(300), sig, _noise(300), (0.07, 0.12),
+                           1.0, limit).at_floor
     nofloor = res.analyse(t, rng.standard_normal(300), sig, _noise(300), (0.07, 0.12), None)
     assert nofloor.structured  # without a floor nothing is "at the noise level"
     lobe = 20.0 * np.exp(-((t - 0.09) / 0.01) ** 2) + rng.standard_normal(300)

@@ -56,6 +56,18 @@ class Floor:
         n = max(self.n_eff, 1.0)
         return float(self.value_mps2 * np.sqrt(n / stats.chi2.ppf(1.0 - CONFIDENCE, n)))
 
+    def limit_mps2(self, n_residual: float) -> float | None:
+        """Return the largest residual RMS (m/s²) still at this floor, or None without one.
+
+        An F-test at CONFIDENCE of the residual's variance against the floor's, each on its
+        effective samples (n_residual, n_eff): a residual measured on many samples is held to
+        the floor's own uncertainty, and no further allowance is stacked on it.
+        """
+        if self.value_mps2 is None:
+            return None
+        return float(self.value_mps2 * np.sqrt(stats.f.ppf(CONFIDENCE, max(n_residual, 1.0),
+                                                           max(self.n_eff, 1.0))))
+
     def to_json(self) -> dict:
         return dict({'value_mps2': self.value_mps2, 'source': self.source,
                      'upper_mps2': self.upper_mps2, 'n_eff': self.n_eff}, **self.details,

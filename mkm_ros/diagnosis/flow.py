@@ -94,14 +94,15 @@ def run_diagnosis(problem, *, effects=None, substeps: int = DEFAULT_SUBSTEPS, ba
     for cand in singles:
         _nest(cand, reference)
         cand.gain, cand.delta_bic = compare(cand, reference, n_eff)
-        cand.qualified, cand.reasons = judge(cand, reference, n_eff)
+        cand.qualified, cand.reasons = judge(cand, reference, n_eff, before)
     clock['candidates_s'] = time.perf_counter() - t0
 
     t0 = time.perf_counter()
     chosen, ambiguous = _choose(singles)
     pairs = []
-    if chosen is not None and _analysis(problem, chosen, noise, times, floor).structured:
-        chosen, pairs = _pairs(chosen, singles, reference, n_eff, progress)
+    left = _analysis(problem, chosen, noise, times, floor) if chosen is not None else None
+    if left is not None and left.structured:
+        chosen, pairs = _pairs(chosen, singles, reference, n_eff, progress, (before, left))
     candidates = singles + pairs
     clock['pairs_s'] = time.perf_counter() - t0
 
@@ -260,7 +261,7 @@ def _analysis(problem, cand: Candidate, noise, times, floor) -> res.ResidualAnal
     m = tg.mask
     r = tg.accel_mps2[m] - body_curve(problem, cand.response)[0][m]
     return res.analyse(tg.t_s[m], r, res.model_signals(cand.response, 0, m), noise, times,
-                       floor.value_mps2, floor.upper_mps2)
+                       floor.value_mps2, floor.limit_mps2(noise.n_eff))
 
 
 def too_short(problem, before) -> str | None:
@@ -391,13 +392,15 @@ def _choose(singles) -> tuple[Candidate | None, list[Candidate]]:
     return None, group
 
 
-def _pairs(chosen: Candidate, singles, reference, n_eff: float, progress):
+def _pairs(chosen: Candidate, singles, reference, n_eff: float, progress,
+           residuals=(None, None)):
     """Pair the chosen effect with its runners-up; keep a pair only if it earns its place.
 
     ``chosen`` with each of the PAIRS best other singles that gain anything on their own
     (an effect may matter only beside another), next to ``chosen`` alone refitted with the same
     effort; a pair is kept only if it beats both that single and the other effect's single by
-    the same rules.
+    the same rules. residuals: the analyses of the reference's residual and of the one
+    ``chosen`` leaves (where a second effect's signature must show).
     """
     others = sorted((c for c in singles if c is not chosen and not c.switched_off
                      and c.gain > 0.01), key=lambda c: c.error)[:PAIRS]
@@ -422,14 +425,14 @@ def _pairs(chosen: Candidate, singles, reference, n_eff: float, progress):
     again, pairs = fitted[0], fitted[1:]
     if again.error < chosen.error:  # the same single, fitted further: it replaces the first
         again.gain, again.delta_bic = compare(again, reference, n_eff)
-        again.qualified, again.reasons = judge(again, reference, n_eff)
+        again.qualified, again.reasons = judge(again, reference, n_eff, residuals[0])
         again.reasons.append('refitted with the effort of the pairs')
         singles[singles.index(chosen)] = again
         chosen = again
     best = chosen
     for pair, other in zip(pairs, others):
-        ok_a, why_a = judge(pair, chosen, n_eff)
-        ok_b, why_b = judge(pair, other, n_eff)
+        ok_a, why_a = judge(pair, chosen, n_eff, residuals[1])
+        ok_b, why_b = judge(pair, other, n_eff, residuals[1])
         pair.gain, pair.delta_bic = compare(pair, reference, n_eff)
         pair.qualified, pair.reasons = ok_a and ok_b, why_a + why_b
         if pair.qualified and pair.error < best.error:

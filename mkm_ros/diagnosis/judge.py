@@ -9,6 +9,8 @@ single refitted with the same effort) only if all hold:
   the effect off (fitting.space's ON_BOUND_FRACTION): the law then wants to go beyond the
   physical range its bounds state, so it is not this effect that the data show (a structural
   mode pinned at its lowest frequency is a low-pass filter reshaping the pulse, not a mode);
+- an effect with a signature in the residual finds it there (``signature``: a structural
+  mode needs the residual it explains to peak at its frequency);
 - the held-out signal (the barrier force when the data have it and the objective does not fit
   it) gets no worse than HELD_OUT_TOLERANCE of its data RMS: the same normalisation as the
   multi-signal objective (fitting.objective), so the tolerance does not shrink or grow with how
@@ -49,7 +51,25 @@ def bound_hits(cand) -> list[str]:
     return out
 
 
-def judge(cand, ref, n_eff: float) -> tuple[bool, list[str]]:
+def signature_misses(cand, before) -> list[str]:
+    """List why the residual ``before`` lacks the signature of an effect of ``cand``.
+
+    An effect that defines ``signature(values, before)`` (a structural mode: a residual peak
+    at its frequency) must find it in the residual it claims to explain.
+    """
+    if before is None:
+        return []
+    _, eff = cand.model.split(cand.x)
+    out = []
+    for e in cand.effects:
+        check = getattr(e, 'signature', None)
+        why = check(eff[e.name][0], before) if check is not None else None
+        if why:
+            out.append(why)
+    return out
+
+
+def judge(cand, ref, n_eff: float, before=None) -> tuple[bool, list[str]]:
     """Return does ``cand`` clearly improve on ``ref``? (gain, BIC on N_eff, held-out signals)."""
     gain, dbic = compare(cand, ref, n_eff)
     extra = cand.n_extra - ref.n_extra
@@ -62,11 +82,10 @@ def judge(cand, ref, n_eff: float) -> tuple[bool, list[str]]:
         ok = False
         reasons.append(f'BIC {dbic:+.1f} against {ref.name} on N_eff = {n_eff:.0f} for {extra} '
                        f'extra parameter(s), needs {MAX_DELTA_BIC:+.0f} or less')
-    hits = bound_hits(cand)
+    hits = bound_hits(cand) + signature_misses(cand, before)
     if hits:
         ok = False
-        reasons.append('; '.join(hits) + ': the law wants to go beyond its physical range, so '
-                       'the data do not show this effect')
+        reasons.append('; '.join(hits) + ': the data do not show this effect')
     for name, value in cand.held_out.items():
         was = ref.held_out.get(name)
         if was is None:

@@ -21,7 +21,7 @@ from mkm_ros.signals.cfc import MINUS_3DB_RATIO
 
 Z99 = 2.58  # two-sided 99 % normal quantile of the whiteness bounds
 WHITE_P = 0.01  # Ljung-Box: a residual is white unless p < 1 % (one test, not one per lag)
-FLOOR_FACTOR = 1.5  # "at the floor": residual RMS within 1.5x the floor the data allow
+DOMINANT_BAND = 0.20  # the dominant frequency's band: +-20 % around it
 MAX_LAG_S = 0.015  # cross-correlations look this far (s) either way
 # pre-trigger samples left out, in units of 1/CFC seconds: before t = 0 the phaseless filter
 # smears the pulse's onset (a 400 m/s² rise in 10 ms leaks < 0.5 m/s² beyond 0.4/CFC); at the
@@ -167,7 +167,7 @@ class ResidualAnalysis:
     noise: Noise
     floor_mps2: float | None  # what a model cannot be expected to beat (diagnosis.floor)
     floor_ratio: float | None  # residual RMS / floor
-    floor_upper_mps2: float | None  # the floor's 99 % upper confidence limit
+    floor_upper_mps2: float | None  # the largest RMS at the floor (Floor.limit_mps2: F-test)
     phases: dict[str, Phase]
     decimation: int
     bound: float  # whiteness / independence bound +-2.58/sqrt(N) on the decimated residual
@@ -190,11 +190,11 @@ class ResidualAnalysis:
     def at_floor(self) -> bool:
         """Tell whether the residual RMS is within the floor's allowance.
 
-        Residual RMS within FLOOR_FACTOR of the floor's upper confidence limit (False
-        without a floor).
+        Residual RMS within floor_upper_mps2, the floor's F-test limit for a residual of this
+        many effective samples (diagnosis.floor.Floor.limit_mps2); False without a floor.
         """
         return (self.floor_upper_mps2 is not None
-                and self.rms_mps2 <= FLOOR_FACTOR * self.floor_upper_mps2)
+                and self.rms_mps2 <= self.floor_upper_mps2)
 
     @property
     def structured(self) -> bool:
@@ -314,7 +314,7 @@ def analyse(t: np.ndarray, residual: np.ndarray, signals: dict, noise: Noise,
     freq = np.fft.rfftfreq(r.size, dt)
     k = int(np.argmax(power[1:])) + 1 if power.size > 1 else 0
     f0 = float(freq[k])
-    band = (freq >= 0.8 * f0) & (freq <= 1.2 * f0)
+    band = (freq >= (1.0 - DOMINANT_BAND) * f0) & (freq <= (1.0 + DOMINANT_BAND) * f0)
     share = float(power[band].sum() / power.sum()) if power.sum() > 0 else 0.0
     ratio = rms / floor_mps2 if floor_mps2 else None
     upper = floor_upper_mps2 if floor_upper_mps2 is not None else floor_mps2

@@ -5,6 +5,7 @@ from dataclasses import replace
 
 import numpy as np
 
+from mkm_ros.diagnosis.residual import DOMINANT_BAND
 from mkm_ros.model.extended import Effect, EffectParam
 from mkm_ros.model.simulate import SimResult
 
@@ -63,6 +64,19 @@ class StructuralMode(Effect):
                           'share of the measured acceleration that is the ringing structure'))
     signal = 'pulse_derivative'
     kind = 'transform'
+
+    def signature(self, values, before) -> str | None:
+        """Say why the residual before the mode shows no mode at its frequency, or None.
+
+        A mode rings at its frequency: the residual it explains peaks there (within the
+        residual analysis' DOMINANT_BAND). A mode fitted elsewhere reshapes the pulse like a
+        filter; the data show no mode.
+        """
+        f, dom = float(values[0]), float(before.dominant_hz or 0.0)
+        if abs(dom - f) <= DOMINANT_BAND * f:
+            return None
+        return (f'structural_mode at {f:.1f} Hz: the residual before it peaks at {dom:.1f} Hz, '
+                f'not within {100 * DOMINANT_BAND:.0f} %: no mode rings in it')
 
     def probes(self, scales):
         # the residual's dominant frequency when it lies in the band, else the band's centre
