@@ -21,7 +21,7 @@ from mkm_ros.signals.cfc import MINUS_3DB_RATIO
 
 Z99 = 2.58  # two-sided 99 % normal quantile of the whiteness bounds
 WHITE_P = 0.01  # Ljung-Box: a residual is white unless p < 1 % (one test, not one per lag)
-FLOOR_FACTOR = 1.5  # "at the floor": residual RMS within 1.5x the floor the data allow
+DOMINANT_BAND = 0.20  # the dominant frequency's band: +-20 % around it
 MAX_LAG_S = 0.015  # cross-correlations look this far (s) either way
 # pre-trigger samples left out, in units of 1/CFC seconds: before t = 0 the phaseless filter
 # smears the pulse's onset (a 400 m/s² rise in 10 ms leaks < 0.5 m/s² beyond 0.4/CFC); at the
@@ -66,7 +66,9 @@ class Noise:
 
 
 def estimate_noise(acd, dt_model_s: float, n: int) -> Noise:
-    """Noise level of the ACD channel from its pre-trigger samples, and the effective number
+    """Estimate the channel noise and the effective number of samples.
+
+    Noise level of the ACD channel from its pre-trigger samples, and the effective number
     of independent samples of the scored window.
 
     N_eff comes from the channel's CFC class (metadata 'accel_cfc', default 60): a channel
@@ -97,7 +99,10 @@ def estimate_noise(acd, dt_model_s: float, n: int) -> Noise:
 
 
 def model_signals(sim, index: int, mask: np.ndarray) -> dict[str, np.ndarray]:
-    """The model-derived signals of SIGNALS for parameter set ``index`` of ``sim``, on mask."""
+    """Return the model-derived signals of one parameter set on a mask.
+
+    The model-derived signals of SIGNALS for parameter set ``index`` of ``sim``, on mask.
+    """
     t = sim.t_s[mask]
     crush = sim.deformation_m[index][mask]
     rate = np.gradient(crush, t)
@@ -139,8 +144,11 @@ def _xcorr(r: np.ndarray, s: np.ndarray, lags: int) -> tuple[float, int]:
 
 @dataclass
 class Phase:
-    """The residual over one phase of the pulse: times (s), RMS (m/s²), share of the residual
-    energy, mean (m/s², > 0: the car decelerates less than the model)."""
+    """The residual over one phase of the pulse.
+
+    Times (s), RMS (m/s²), share of the residual energy, mean (m/s², > 0: the car decelerates less
+    than the model).
+    """
 
     start_s: float
     end_s: float
@@ -159,7 +167,7 @@ class ResidualAnalysis:
     noise: Noise
     floor_mps2: float | None  # what a model cannot be expected to beat (diagnosis.floor)
     floor_ratio: float | None  # residual RMS / floor
-    floor_upper_mps2: float | None  # the floor's 99 % upper confidence limit
+    floor_upper_mps2: float | None  # the largest RMS at the floor (Floor.limit_mps2: F-test)
     phases: dict[str, Phase]
     decimation: int
     bound: float  # whiteness / independence bound +-2.58/sqrt(N) on the decimated residual
@@ -180,10 +188,13 @@ class ResidualAnalysis:
 
     @property
     def at_floor(self) -> bool:
-        """Residual RMS within FLOOR_FACTOR of the floor's upper confidence limit (False
-        without a floor)."""
+        """Tell whether the residual RMS is within the floor's allowance.
+
+        Residual RMS within floor_upper_mps2, the floor's F-test limit for a residual of this
+        many effective samples (diagnosis.floor.Floor.limit_mps2); False without a floor.
+        """
         return (self.floor_upper_mps2 is not None
-                and self.rms_mps2 <= FLOOR_FACTOR * self.floor_upper_mps2)
+                and self.rms_mps2 <= self.floor_upper_mps2)
 
     @property
     def structured(self) -> bool:
@@ -231,7 +242,8 @@ def phase_times(t: np.ndarray, accel_data: np.ndarray, v0: float,
     """(time of dynamic crush, end of the rebound) of the data, s.
 
     The dynamic crush is the largest measured deformation (or of the integrated pulse); the
-    rebound ends where the data velocity v0 + integral of a reaches its minimum."""
+    rebound ends where the data velocity v0 + integral of a reaches its minimum.
+    """
     dt = np.diff(t, prepend=t[0])
     vel = v0 + np.cumsum(accel_data * dt)
     crush = deformation if deformation is not None else np.cumsum(vel * dt)
@@ -241,8 +253,11 @@ def phase_times(t: np.ndarray, accel_data: np.ndarray, v0: float,
 
 
 def correlation_length_s(r: np.ndarray, dt_s: float) -> float:
-    """First lag (s) at which the autocorrelation of r falls below 1/e (the record's length if
-    it never does)."""
+    """Return the correlation length (s) of a residual.
+
+    First lag (s) at which the autocorrelation of r falls below 1/e (the record's length if
+    it never does).
+    """
     x = np.asarray(r, float) - np.mean(r)
     n = x.size
     spec = np.fft.rfft(x, 2 * n)
@@ -299,7 +314,7 @@ def analyse(t: np.ndarray, residual: np.ndarray, signals: dict, noise: Noise,
     freq = np.fft.rfftfreq(r.size, dt)
     k = int(np.argmax(power[1:])) + 1 if power.size > 1 else 0
     f0 = float(freq[k])
-    band = (freq >= 0.8 * f0) & (freq <= 1.2 * f0)
+    band = (freq >= (1.0 - DOMINANT_BAND) * f0) & (freq <= (1.0 + DOMINANT_BAND) * f0)
     share = float(power[band].sum() / power.sum()) if power.sum() > 0 else 0.0
     ratio = rms / floor_mps2 if floor_mps2 else None
     upper = floor_upper_mps2 if floor_upper_mps2 is not None else floor_mps2
