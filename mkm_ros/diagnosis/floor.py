@@ -91,10 +91,7 @@ def _rms(x: np.ndarray) -> float:
 
 
 def redundant_floor(acd, t_end_s: float) -> Floor | None:
-    """Return the floor from redundant body accelerometers, or None.
-
-    The floor from redundant body accelerometers, or None when the data have none usable.
-    """
+    """Return the floor from redundant body accelerometers, or None when none is usable."""
     body = [ch for ch in getattr(acd, 'channels', ()) if ch.kind == 'body_accel']
     primaries = [ch for ch in body if ch.status != 'R']
     redundant = [ch for ch in body if ch.status == 'R']

@@ -70,7 +70,10 @@ def signature_misses(cand, before) -> list[str]:
 
 
 def judge(cand, ref, n_eff: float, before=None) -> tuple[bool, list[str]]:
-    """Return does ``cand`` clearly improve on ``ref``? (gain, BIC on N_eff, held-out signals)."""
+    """Return (accepted, reasons): whether ``cand`` clearly improves on ``ref``.
+
+    By gain, BIC on N_eff, bounds, signature and held-out signals (the module docstring).
+    """
     gain, dbic = compare(cand, ref, n_eff)
     extra = cand.n_extra - ref.n_extra
     reasons, ok = [], True
