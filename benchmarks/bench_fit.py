@@ -44,7 +44,7 @@ def timed(func, repeat: int):
 
 
 def scipy_polish(problem, starts):
-    """The same least squares with scipy's own 2-point Jacobian (one set per call)."""
+    """Run the same least squares with scipy's own 2-point Jacobian (one set per call)."""
     space = problem.space
     calls = [0]
 

@@ -56,7 +56,7 @@ OLD_COMMIT = 'a25fedc'  # the model before the kernel rewrite
 
 
 def problem_for(kind: str):
-    """The paper budget's problem in the force or the barrier scenario (0.5 s at 1 ms)."""
+    """Build the paper budget's problem in the force or the barrier scenario (0.5 s at 1 ms)."""
     name = 'paper_myvi.yaml' if kind == 'force' else 'barrier_nhtsa.yaml'
     extra = {} if kind == 'force' else {'scenario.duration_s': 0.5}
     return build_problem(load_settings(default_config_path(name), extra), load_acd(None))
@@ -72,8 +72,10 @@ def swarm_batches(problem, seed: int = 1) -> list[np.ndarray]:
 
 
 def body_errors(problem, x: np.ndarray) -> np.ndarray:
-    """The body-acceleration RMSE of candidates x over the ACD window, from the body channels
-    only (``outputs='body'``)."""
+    """Return the body-acceleration RMSE of candidates x over the ACD window.
+
+    From the body channels only (``outputs='body'``).
+    """
     k, c = problem.split(x)
     res = simulate(problem.chain, k, c, problem.scenario, outputs='body')
     tg, mask = problem.target, problem.target.mask
@@ -91,7 +93,7 @@ def best_time(func, repeat: int) -> float:
 
 
 def strong_numpy_errors(problem, x: np.ndarray) -> np.ndarray:
-    """The baseline a competent NumPy user writes: stacked expm, one matmul per step."""
+    """Score x as a competent NumPy user would: stacked expm, one matmul per step."""
     m, sc, tg = problem.chain.m, problem.scenario, problem.target
     n, p = m.size, x.shape[0]
     k, c = x[:, :n - 1], x[:, n - 1:]
@@ -133,8 +135,11 @@ def strong_numpy_errors(problem, x: np.ndarray) -> np.ndarray:
 
 
 def naive_fit_time(problem, iterations: int) -> tuple[float, float]:
-    """pyswarms GlobalBestPSO, odeint per particle (a held front mass in the barrier case):
-    the time of ``iterations`` iterations scaled to the budget, and the best error."""
+    """Time the naive baseline: pyswarms GlobalBestPSO, odeint per particle.
+
+    A held front mass in the barrier case. Returns the time of ``iterations`` iterations
+    scaled to the budget, and the best error.
+    """
     import pyswarms as ps
     m, sc, tg = problem.chain.m, problem.scenario, problem.target
     n = m.size
@@ -241,8 +246,11 @@ def budget(kind: str, args) -> None:
 
 
 def plastic_kernel(t_s, h_s, x, v, delta, ddelta, k, c, params, state, element_out, mass_out):
-    """The diagnosis' elasto-plastic unloading law as loops (no temporaries): state =
-    [dmax (E), ku = r k (E), stability limit (E)]; see diagnosis.effects.PlasticUnloadingLaw."""
+    """Add the diagnosis' elasto-plastic unloading law, as loops (no temporaries).
+
+    state = [dmax (E), ku = r k (E), stability limit (E)]; see
+    diagnosis.effects.unloading.PlasticUnloadingLaw.
+    """
     e = delta.shape[1]
     for r in range(delta.shape[0]):
         for i in range(e):

@@ -11,13 +11,9 @@ REPO = Path(__file__).resolve().parents[1]
 ROOTS = ('mkm_ros', 'test', 'launch', 'benchmarks', 'setup.py')
 PENDING = (  # lead: empty this tuple when their owners have cleaned these files
     # diag2
-    'mkm_ros/diagnosis/*', 'mkm_ros/reporting/diagnosis.py', 'mkm_ros/data/acd.py',
+    'mkm_ros/diagnosis/*', 'mkm_ros/reporting/diagnosis.py',
     'benchmarks/bench_diagnose.py', 'test/test_diagnosis.py', 'test/blind/*',
     'test/test_blind_*.py',
-    # speed
-    'mkm_ros/model/*', 'mkm_ros/metrics/*', 'mkm_ros/data/ev5.py', 'mkm_ros/fitting/anchor.py',
-    'benchmarks/bench_kernel*.py', 'benchmarks/bench_fit*.py', 'test/test_model.py',
-    'test/test_stepping*.py',
 )
 
 

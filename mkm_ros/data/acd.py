@@ -64,6 +64,7 @@ class AcdData:
     channels behind them (``Signal``: every body accelerometer, primary and redundant, the
     engine accelerometers, the barrier sum), when the reader has them.
     """
+
     t_s: np.ndarray
     accel_mps2: np.ndarray
     deformation_m: np.ndarray | None
@@ -90,7 +91,7 @@ class AcdData:
         self.channels = tuple(self.channels)
 
     def body_channels(self) -> list[Signal]:
-        """The individual body accelerometers (primary and redundant) behind accel_mps2."""
+        """Return the individual body accelerometers (primary and redundant) behind accel_mps2."""
         return [ch for ch in self.channels if ch.kind == 'body_accel']
 
     @property
@@ -131,11 +132,11 @@ class AcdData:
             channels=tuple(ch.select(keep) for ch in self.channels), metadata=dict(self.metadata))
 
     def window(self, t_end_s: float) -> 'AcdData':
-        """The samples with t <= t_end_s [s] (pre-trigger samples kept)."""
+        """Return the samples with t <= t_end_s [s] (pre-trigger samples kept)."""
         return self._select(self.t_s <= t_end_s)
 
     def contact(self) -> 'AcdData':
-        """The samples with t >= 0 (from first contact on)."""
+        """Return the samples with t >= 0 (from first contact on)."""
         return self._select(self.t_s >= 0.0)
 
     def validate(self) -> 'AcdData':
@@ -175,8 +176,10 @@ class AcdData:
         return self
 
     def _validate_signals(self) -> None:
-        """Optional signals: NaN marks no valid data, inf is an error; the barrier force must
-        push the car rearwards (negative peak in SAE X of the car)."""
+        """Check the optional signals: NaN marks no valid data, inf is an error.
+
+        The barrier force must push the car rearwards (negative peak in SAE X of the car).
+        """
         for label, values in ((BARRIER_FORCE, self.barrier_force_N),
                               (ENGINE_ACCEL, self.engine_accel_mps2)):
             if values is None:

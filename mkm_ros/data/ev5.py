@@ -43,6 +43,7 @@ ACCEL_CFC, CRUSH_CFC = 60, 180  # J211 practice (domain notes)
 @dataclass
 class Ev5Channel:
     """One INSTRUMENTATION row: a recorded curve and where its file is."""
+
     curve: int
     vehicle: int  # 0 = barrier, 1 = test vehicle
     sensor: str  # AC accelerometer, LC load cell, DS displacement, AV angular velocity
@@ -59,8 +60,12 @@ class Ev5Channel:
 
 @dataclass
 class Ev5Test:
-    """An EV5 test header. Speeds in m/s, masses in kg, static crush profile C1..C6 in m
-    (None where the header leaves a field blank)."""
+    """An EV5 test header.
+
+    Speeds in m/s, masses in kg, static crush profile C1..C6 in m (None where the header leaves
+    a field blank).
+    """
+
     path: Path
     test_number: str
     title: str
@@ -104,7 +109,7 @@ class Ev5Test:
 
 
 def find_ev5(path) -> Path:
-    """The .EV5 file at path, or the single one in the folder path."""
+    """Return the .EV5 file at path, or the single one in the folder path."""
     path = Path(path)
     if path.is_dir():
         try:
@@ -158,7 +163,7 @@ def _integer(path: Path, section: str, row: list[str], index: int, what: str,
 
 
 def _optional_number(row: list[str], index: int) -> float | None:
-    """A descriptive field that some tests leave blank: None when absent."""
+    """Read a descriptive field that some tests leave blank: None when absent."""
     try:
         value = float(row[index])
     except (IndexError, ValueError):
@@ -167,8 +172,11 @@ def _optional_number(row: list[str], index: int) -> float | None:
 
 
 def _record(row: list[str]) -> tuple[float, float] | None:
-    """(first, last) valid time of a channel, s, from INSTRUMENTATION fields 14-16 (first and
-    last point, time step in µs); None when the header leaves them blank."""
+    """Return the (first, last) valid time of a channel, s.
+
+    From INSTRUMENTATION fields 14-16 (first and last point, time step in µs); None when the
+    header leaves them blank.
+    """
     first, last, step = (_optional_number(row, i) for i in (14, 15, 16))
     if first is None or last is None or step is None or step <= 0 or last < first:
         return None
@@ -219,8 +227,11 @@ def read_ev5(path) -> Ev5Test:
 
 
 def body_channels(test: Ev5Test) -> list[Ev5Channel]:
-    """Vehicle-structure X accelerometers at the rear seat crossmember whose files exist:
-    primaries first, then redundant ones; left before right within each."""
+    """List the vehicle-structure X accelerometers at the rear seat crossmember.
+
+    Those whose files exist: primaries first, then redundant ones; left before right within
+    each.
+    """
     found = [ch for ch in test.channels
              if ch.vehicle == 1 and ch.sensor == 'AC' and ch.axis.startswith('X')
              and (ch.location in BODY_LOCATIONS or BODY_DESCRIPTION in ch.description.upper())
@@ -244,7 +255,7 @@ def _mean_of(test: Ev5Test, curves: list[int]) -> tuple[np.ndarray, np.ndarray]:
 
 
 def ev5_to_acd(test: Ev5Test) -> AcdData:
-    """The vehicle pulse of an EV5 test as AcdData, with every other signal it carries.
+    """Read the vehicle pulse of an EV5 test as AcdData, with every other signal it carries.
 
     Acceleration: mean of the primary left/right rear-seat-crossmember X channels after bias
     removal, CFC 60 [m/s², SAE: negative while decelerating]. Deformation: the same mean at

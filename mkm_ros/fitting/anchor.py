@@ -1,5 +1,6 @@
-"""Fit the single-mass bilinear elasto-plastic model (``model.bilinear``): the anchor a
-12-parameter chain should beat.
+"""Fit the single-mass bilinear elasto-plastic model (``model.bilinear``).
+
+It is the anchor a 12-parameter chain should beat.
 
 Same data, same objective as the chain (``problem.objective``: model signals filtered like the
 data, normalised weights), minus the engine acceleration (one mass has no engine); so its
@@ -35,8 +36,11 @@ SAMPLES = 256
 
 @dataclass
 class AnchorResult:
-    """The fitted anchor: error (the objective, m/s²), parameters {NAMES: SI}, metrics
-    (``fitting.evaluate.metrics_of``), response (one set), on_bound (names), polish."""
+    """The fitted anchor.
+
+    error (the objective, m/s²), parameters {NAMES: SI}, metrics
+    (``fitting.evaluate.metrics_of``), response (one set), on_bound (names), polish.
+    """
 
     error: float
     parameters: dict
@@ -46,7 +50,7 @@ class AnchorResult:
     polish: PolishResult
 
     def to_json(self) -> dict:
-        """The diagnosis JSON's ``anchor``: {error, parameters, iso18571, ...}."""
+        """Return the diagnosis JSON's ``anchor``: {error, parameters, iso18571, ...}."""
         return {'model': 'single-mass bilinear elasto-plastic (k, ku/k, c, t0)',
                 'error': self.error, 'parameters': self.parameters,
                 'parameter_units': {'k_N_per_m': 'N/m', 'unloading_ratio': '',
@@ -56,7 +60,7 @@ class AnchorResult:
 
 
 def anchor_objective(problem) -> Objective:
-    """The problem's objective without the engine acceleration, for one mass of the total."""
+    """Return the problem's objective without the engine acceleration, for one mass."""
     obj = problem.objective
     keep = tuple(s for s in obj.signals if s.name != 'engine_accel')
     return replace(obj, signals=keep, weights={s.name: obj.weights[s.name] for s in keep},
@@ -64,7 +68,7 @@ def anchor_objective(problem) -> Objective:
 
 
 def anchor_space(problem, contact_delay: bool = True) -> SearchSpace:
-    """The search box (module docstring); t0 fixed at 0 without ``contact_delay``."""
+    """Return the search box (module docstring); t0 fixed at 0 without ``contact_delay``."""
     tg = problem.target
     a = np.abs(tg.accel_mps2) * tg.mask
     onset = float(tg.t_s[np.argmax(a >= ONSET_FRACTION * a.max())])
@@ -82,8 +86,10 @@ def simulate_anchor(problem, x) -> BilinearResponse:
 
 
 def fit_anchor(problem, *, contact_delay: bool = True, seed: int | None = None) -> AnchorResult:
-    """Fit the anchor to ``problem``'s data (module docstring). seed: of the random sample
-    (default: the problem's PSO seed)."""
+    """Fit the anchor to ``problem``'s data (module docstring).
+
+    seed: of the random sample (default: the problem's PSO seed).
+    """
     obj = anchor_objective(problem)
     space = anchor_space(problem, contact_delay)
 

@@ -119,7 +119,10 @@ def magnitude_score(t, c):
 
 
 def slope_score(t, c, dt_s=1.0):
-    """(eps_s - eps) / eps_s clipped to [0, 1]; eps the relative L1 error of smoothed derivatives."""
+    """Return (eps_s - eps) / eps_s clipped to [0, 1].
+
+    eps: the relative L1 error of the smoothed derivatives.
+    """
     eps = _rel_l1(_smooth(np.gradient(c, dt_s)), _smooth(np.gradient(t, dt_s)))
     return float(np.clip((EPS_S - eps) / EPS_S, 0.0, 1.0))
 

@@ -30,10 +30,13 @@ _BISECTIONS = 48
 
 @dataclass
 class BilinearResponse:
-    """Responses of P parameter sets on t_s (T,): crush d_m (P, T) m (the body's travel since
-    t = 0, as ACD deformation), velocity v_mps (P, T) of the car, force_N (P, T) of the element
-    on the car (compressive positive), accel_mps2 = -force/M (P, T), and the phase times
-    contact_s, max_crush_s, separation_s (P,) (inf when not reached)."""
+    """Responses of P parameter sets on t_s (T,).
+
+    crush d_m (P, T) m (the body's travel since t = 0, as ACD deformation), velocity v_mps
+    (P, T) of the car, force_N (P, T) of the element on the car (compressive positive),
+    accel_mps2 = -force/M (P, T), and the phase times contact_s, max_crush_s, separation_s (P,)
+    (inf when not reached).
+    """
 
     t_s: np.ndarray
     d_m: np.ndarray
@@ -70,8 +73,11 @@ class _Oscillator:
 
 
 def _first_root(func, t_grid: np.ndarray) -> np.ndarray:
-    """First tau > 0 (P,) where func(tau) turns <= 0, func(tau (P, T)) -> (P, T); on the grid
-    t_grid (T,) then bisection; inf where it stays positive over the grid."""
+    """Return the first tau > 0 (P,) where func(tau) turns <= 0.
+
+    func(tau (P, T)) -> (P, T); searched on the grid t_grid (T,), then by bisection; inf where
+    it stays positive over the grid.
+    """
     p = func(np.zeros((1, 1))).shape[0]
     grid = np.broadcast_to(t_grid[None, 1:], (p, t_grid.size - 1))
     vals = func(grid)

@@ -66,7 +66,7 @@ class Chain:
         return np.asarray(self.masses_kg, dtype=float)
 
     def scaled_to(self, total_mass_kg: float) -> 'Chain':
-        """Same mass proportions, scaled so the masses sum to ``total_mass_kg``."""
+        """Return the chain with the same mass proportions, masses summing to ``total_mass_kg``."""
         if not np.isfinite(total_mass_kg) or total_mass_kg <= 0:
             raise InputError(f'test_mass_kg: must be > 0 (got {total_mass_kg})')
         f = total_mass_kg / self.total_mass_kg
@@ -79,7 +79,7 @@ class Chain:
 
 
 def mkm7() -> Chain:
-    """The paper's seven-mass Multiple Kelvin Model (Table 1 masses, 1320 kg)."""
+    """Return the paper's seven-mass Multiple Kelvin Model (Table 1 masses, 1320 kg)."""
     return Chain(PAPER_MASSES_KG, PAPER_MASS_NAMES, 'mkm7')
 
 

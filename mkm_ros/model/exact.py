@@ -22,9 +22,11 @@ FRACTION_BITS = 10  # contact changes are located to 1/1024 of a step
 
 def reduced_matrix(m: np.ndarray, k: np.ndarray, c: np.ndarray, force_n: float,
                    held: bool) -> np.ndarray:
-    """A (P, S, S) of dy/dt = A y, y = [delta, ddelta, 1] (S = 2E + 1): ddelta' =
-    G (k delta + c ddelta) + force_n / m_N on the last element, G = D M^-1 S tridiagonal.
-    held: the front mass is held by the barrier (its inverse mass drops out)."""
+    """Return A (P, S, S) of dy/dt = A y, y = [delta, ddelta, 1] (S = 2E + 1).
+
+    ddelta' = G (k delta + c ddelta) + force_n / m_N on the last element, G = D M^-1 S
+    tridiagonal. held: the front mass is held by the barrier (its inverse mass drops out).
+    """
     p, e = k.shape
     inv = 1.0 / m
     inv_next = inv[1:].copy()
@@ -123,7 +125,7 @@ class _Lanes:
 
 
 def simulate_exact_numpy(chain: Chain, k, c, sc: Scenario) -> SimResult:
-    """The NumPy twin of the compiled exact path (k, c checked (P, E) arrays)."""
+    """Run the NumPy twin of the compiled exact path (k, c checked (P, E) arrays)."""
     lanes = _Lanes(chain, k, c, sc)
     p, e = k.shape
     sub = int(sc.substeps)
@@ -171,8 +173,10 @@ def _outputs(chain, k, c, sc, lanes: _Lanes, ys, held, coms) -> SimResult:
 
 
 def simulate_exact(chain: Chain, k, c, sc: Scenario, outputs: str = 'all'):
-    """The exact linear path for checked (P, E) k and c: compiled when numba is there.
-    outputs: 'all' (SimResult) or 'body' (BodyResponse)."""
+    """Run the exact linear path for checked (P, E) k and c: compiled when numba is there.
+
+    outputs: 'all' (SimResult) or 'body' (BodyResponse).
+    """
     if not jit.compiled():
         res = simulate_exact_numpy(chain, k, c, sc)
         return res if outputs == 'all' else res.body()

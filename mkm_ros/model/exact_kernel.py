@@ -26,9 +26,11 @@ FRACTION_BITS = 10  # contact changes are located to 1/1024 of a step
 
 
 def run(m, k, c, force_n, barrier, v0, h, steps, sub, n_out, full=True):
-    """Integrate P sets (k, c (P, E) checked). full: returns x, v, a (P, T, N) and contact
-    (P, T); else body acceleration (P, T), crush (P, T) (see ``result.crush_m``) and
-    contact."""
+    """Integrate P sets (k, c (P, E) checked).
+
+    full: returns x, v, a (P, T, N) and contact (P, T); else body acceleration (P, T), crush
+    (P, T) (see ``result.crush_m``) and contact.
+    """
     p, e = k.shape
     pad = -(-p // LANES) * LANES
     kt = np.ones((e, pad))
@@ -73,9 +75,11 @@ def _batch(m, kt, ct, force_n, barrier, v0, h, steps, sub, x, v, a, contact, ful
 
 @njit(error_model='numpy')
 def mode_matrix(m, k, c, force_n, held, out):
-    """A^T (S, C, LANES) of dy/dt = A y, y = [delta, ddelta, 1]: ddelta' = G (k delta +
-    c ddelta) + force_n / m_N on the last element, G = D M^-1 S. held: the front mass is held
-    by the barrier (its inverse mass drops out)."""
+    """Write A^T (S, C, LANES) of dy/dt = A y, y = [delta, ddelta, 1].
+
+    ddelta' = G (k delta + c ddelta) + force_n / m_N on the last element, G = D M^-1 S. held:
+    the front mass is held by the barrier (its inverse mass drops out).
+    """
     e = k.shape[0]
     out[:, :, :] = 0.0
     inv_front = 0.0 if held else 1.0 / m[e]
@@ -94,8 +98,10 @@ def mode_matrix(m, k, c, force_n, held, out):
 @njit(error_model='numpy')
 def _group(m, k, c, force_n, barrier, v0, h, steps, sub, levels, powers, x, v, a, contact,
            g0, full):
-    """Step one group of LANES sets over the whole run, writing columns g0.. of the outputs
-    (all masses when full, else body acceleration into a and crush into x)."""
+    """Step one group of LANES sets over the whole run, writing columns g0.. of the outputs.
+
+    All masses when full, else body acceleration into a and crush into x.
+    """
     e = k.shape[0]
     s = 2 * e + 1
     cols = powers.shape[3]
@@ -138,9 +144,11 @@ def _group(m, k, c, force_n, barrier, v0, h, steps, sub, levels, powers, x, v, a
 
 @njit(error_model='numpy')
 def _event(y0, y1, lane, held, free, com, k, c, m, w, powers, phi_t, levels, t0, h):
-    """A contact change of ``lane`` within the step from y0 (at t0) to t0 + h: bisection on
-    the exact flow, the change, the rest of the step in the new mode; y1[:, lane] gets the
-    state at t0 + h, the lane's mode arrays are switched."""
+    """Change the contact of ``lane`` within the step from y0 (at t0) to t0 + h.
+
+    Bisection on the exact flow, the change, the rest of the step in the new mode; y1[:, lane]
+    gets the state at t0 + h, the lane's mode arrays are switched.
+    """
     s = powers.shape[2]
     mode = int(held[lane])
     unit = h / 2.0 ** levels
@@ -183,8 +191,10 @@ def _advance(phi_t, lane, y, out):
 
 @njit(error_model='numpy')
 def _switching(y, held, k, c, com, w, t, g):
-    """The switching function of every lane into g (see ``_switch``), in one vector pass;
-    True when one of them is negative."""
+    """Write the switching function of every lane into g (see ``_switch``), in one pass.
+
+    True when one of them is negative.
+    """
     e = w.shape[0]
     for lane in range(LANES):
         dt = t - com[3, lane]
@@ -202,8 +212,11 @@ def _switching(y, held, k, c, com, w, t, g):
 
 @njit(error_model='numpy')
 def _switch(y, lane, held, k, c, com, w, t):
-    """Switching function of ``lane``, negative once the mode must change: held, the push of
-    the last element on the front mass (N); free, minus the front mass position (m)."""
+    """Switching function of ``lane``, negative once the mode must change.
+
+    held: the push of the last element on the front mass (N); free: minus the front mass
+    position (m).
+    """
     e = w.shape[0]
     if held:
         return k[e - 1, lane] * y[e - 1, lane] + c[e - 1, lane] * y[2 * e - 1, lane]
@@ -216,8 +229,10 @@ def _switch(y, lane, held, k, c, com, w, t):
 
 @njit(error_model='numpy')
 def _switch_mode(y, held, m, com, w, t):
-    """Apply a contact change at time t to y (S,) in place and to the centre-of-mass motion
-    com (4,) of its lane."""
+    """Apply a contact change at time t to y (S,) in place.
+
+    And to the centre-of-mass motion com (4,) of its lane.
+    """
     e = w.shape[0]
     if held:  # released: the centre of mass moves on freely from here
         pos = 0.0
@@ -272,9 +287,12 @@ def _record(y, free, held, m_inv, k, c, force_n, com, w, t, x, v, a, contact, g0
 @njit(error_model='numpy')
 def _sample(y, free, held, m_inv, k, c, force_n, com, w, t, x, v, a, contact, g0, col,
             scratch):
-    """Displacements x, velocities v, accelerations a of every mass and the contact flag of
-    the group's lanes at time t, into sample col, columns g0.. of the (N, T, P) outputs (flat
-    arrays: unsigned offsets and lane-innermost loops let the compiler vectorise the lanes)."""
+    """Write x, v, a of every mass and the contact flag of the group's lanes at time t.
+
+    Displacements, velocities and accelerations go into sample col, columns g0.. of the (N, T,
+    P) outputs (flat arrays: unsigned offsets and lane-innermost loops let the compiler
+    vectorise the lanes).
+    """
     e = k.shape[0]
     n_t, pad = contact.shape
     row = uint64(n_t * pad)  # the stride from one mass to the next

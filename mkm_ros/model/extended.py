@@ -48,9 +48,12 @@ class EffectParam:
 
 @dataclass(frozen=True)
 class LawContext:
-    """What a force law needs from the problem: impact speed v0 (m/s), integrator substep h (s),
-    the reduced mass of each element m_i m_(i+1) / (m_i + m_(i+1)) (kg, (E,)), the masses (kg,
-    (N,)) and their names (rear to front)."""
+    """What a force law needs from the problem.
+
+    Impact speed v0 (m/s), integrator substep h (s), the reduced mass of each element
+    m_i m_(i+1) / (m_i + m_(i+1)) (kg, (E,)), the masses (kg, (N,)) and their names (rear to
+    front).
+    """
 
     v0_mps: float
     h_s: float
@@ -65,9 +68,11 @@ class LawContext:
         return cls(float(scenario.v0_mps), scenario.dt_s / substeps, red, m, tuple(chain.names))
 
     def stiffness(self, kx=None, cx=None) -> np.ndarray:
-        """(h²|kx|/m + h|cx|/m) / STABLE_STEP of an explicit extra force with stiffness kx
-        (N/m) and damping cx (N·s/m), per set and element: above 1 the explicit substep would
-        go unstable, and a law divides its force by it."""
+        """Return (h²|kx|/m + h|cx|/m) / STABLE_STEP per set and element.
+
+        Of an explicit extra force with stiffness kx (N/m) and damping cx (N·s/m): above 1 the
+        explicit substep would go unstable, and a law divides its force by it.
+        """
         m = self.reduced_mass_kg
         stiff = 0.0
         if kx is not None:
@@ -78,8 +83,11 @@ class LawContext:
 
 
 class Effect:
-    """A candidate effect. Subclasses set name, meaning, params, signal, kind ('law' or
-    'transform'), implement ``law`` or ``transform``, and ``probes``."""
+    """A candidate effect.
+
+    Subclasses set name, meaning, params, signal, kind ('law' or 'transform'), implement
+    ``law`` or ``transform``, and ``probes``.
+    """
 
     name = ''
     meaning = ''
@@ -113,11 +121,13 @@ class Effect:
         return np.array([p.null for p in self.params], float)
 
     def probes(self, scales: dict) -> np.ndarray:
-        """Starting parameter sets (M, n_params), from physics and the data's scales:
-        'max_compression_m' (largest element compression of the linear reference, m),
+        """Return starting parameter sets (M, n_params), from physics and the data's scales.
+
+        Scales: 'max_compression_m' (largest element compression of the linear reference, m),
         'max_spring_force_N' (its largest element spring force k·delta, N), 'restitution'
         (of the data), 'onset_s' (time the measured pulse reaches 10 % of its peak, s),
-        'crush_m' (dynamic crush of the data, m), 'mean_force_N' (m v0² / 2C, N)."""
+        'crush_m' (dynamic crush of the data, m), 'mean_force_N' (m v0² / 2C, N).
+        """
         raise NotImplementedError
 
     def law(self, ctx: LawContext):
@@ -130,8 +140,10 @@ class Effect:
         return np.clip(np.asarray(values, float), self.lower, self.upper)
 
     def grid(self, index: int, count: int) -> np.ndarray:
-        """``count`` values of parameter ``index`` evenly spaced inside its bounds (in its
-        search space), the ends left out: a neutral probe grid."""
+        """Return ``count`` values of parameter ``index`` evenly spaced inside its bounds.
+
+        In its search space, the ends left out: a neutral probe grid.
+        """
         p = self.params[index]
         lo, hi = (np.log10(p.lower), np.log10(p.upper)) if p.log else (p.lower, p.upper)
         z = lo + (hi - lo) * (np.arange(count) + 1.0) / (count + 1.0)
@@ -147,8 +159,10 @@ class Effect:
 
 
 class ExtendedChain:
-    """A chain in a scenario plus ``effects``, one parameter vector per set (see the module
-    docstring). substeps: stepping substeps per output step for the force laws."""
+    """A chain in a scenario plus ``effects``, one parameter vector per set.
+
+    See the module docstring. substeps: stepping substeps per output step for the force laws.
+    """
 
     def __init__(self, chain: Chain, scenario: Scenario, effects=(), substeps: int = 4):
         self.chain = chain
@@ -213,10 +227,12 @@ class ExtendedChain:
 
 
 def simulate_chains(models, xs) -> list[SimResult]:
-    """Responses of several extended chains of one chain and scenario, in as few batch runs as
-    possible: models[i] gets the sets xs[i] (P_i, D_i); a model may be listed several times.
-    Models with force laws share one stepping run (each law acting on the rows of its own
-    model), the others share one exact run."""
+    """Simulate several extended chains of one chain and scenario, in few batch runs.
+
+    models[i] gets the sets xs[i] (P_i, D_i); a model may be listed several times. Models with
+    force laws share one stepping run (each law acting on the rows of its own model), the
+    others share one exact run.
+    """
     xs = [np.atleast_2d(np.asarray(x, float)) for x in xs]
     first = models[0]
     for mdl in models:

@@ -26,12 +26,12 @@ _wanted = os.environ.get('MKM_KERNEL', 'auto').strip().lower() != 'numpy'
 
 
 def available() -> bool:
-    """True when numba imported."""
+    """Return True when numba imported."""
     return _numba is not None
 
 
 def compiled() -> bool:
-    """True when the compiled kernels are used (numba available and not switched off)."""
+    """Return True when the compiled kernels are used (numba there and not switched off)."""
     return _numba is not None and _wanted
 
 
@@ -44,10 +44,11 @@ def use_compiled(flag: bool) -> bool:
 
 
 def njit(*args, **kw):
-    """numba.njit(cache=True, ...) when numba is there; otherwise the function unchanged.
+    """Compile with numba (cache=True by default) when numba is there, else change nothing.
 
     Without numba a decorated function stays plain Python (never called on the hot path: the
-    NumPy twins are used instead)."""
+    NumPy twins are used instead).
+    """
     if _numba is None:
         if args and callable(args[0]):
             return args[0]
@@ -57,7 +58,7 @@ def njit(*args, **kw):
 
 
 def types():
-    """numba.types (None without numba)."""
+    """Return numba's types module (None without numba)."""
     return None if _numba is None else _numba.types
 
 

@@ -28,12 +28,14 @@ def padded(s):
 
 @njit(error_model='numpy', fastmath={'contract'})
 def mat_vec(m_t, vec, out, rows, cols):
-    """out = M vec in every lane: out[i, lane] = sum_q m_t[q, i, lane] vec[q, lane] for
-    q < rows, i < cols (a multiple of 4), on flat C-order arrays (rows, cols, LANES), (rows,
-    LANES), (cols, LANES). Written out lane by lane, four outputs at a time, with unsigned
-    offsets: the accumulators stay in vector registers (numba's own loops would keep them in
-    memory, three times slower). fastmath only contracts a*b + c into one fused multiply-add,
-    the same instruction in every lane."""
+    """Write out = M vec in every lane.
+
+    out[i, lane] = sum_q m_t[q, i, lane] vec[q, lane] for q < rows, i < cols (a multiple of 4),
+    on flat C-order arrays (rows, cols, LANES), (rows, LANES), (cols, LANES). Written out lane
+    by lane, four outputs at a time, with unsigned offsets: the accumulators stay in vector
+    registers (numba's own loops would keep them in memory, three times slower). fastmath only
+    contracts a*b + c into one fused multiply-add, the same instruction in every lane.
+    """
     for ib in range(0, cols, 4):
         a00 = a01 = a02 = a03 = a04 = a05 = a06 = a07 = 0.0
         a10 = a11 = a12 = a13 = a14 = a15 = a16 = a17 = 0.0
@@ -119,8 +121,10 @@ def mat_vec(m_t, vec, out, rows, cols):
 
 @njit(error_model='numpy')
 def mat_mul(a, b, out):
-    """out = a @ b in every lane, for (S, C, LANES) groups (only the first S columns of a
-    count; out's extra columns come out zero when b's are)."""
+    """Write out = a @ b in every lane, for (S, C, LANES) groups.
+
+    Only the first S columns of a count; out's extra columns come out zero when b's are.
+    """
     s, cols = a.shape[0], a.shape[1]
     bf = b.reshape(-1)
     for i in range(s):
@@ -129,10 +133,12 @@ def mat_mul(a, b, out):
 
 @njit(error_model='numpy')
 def expm_levels(a, h, levels, out, work):
-    """out[j] = expm(a h / 2**j), j = 0..levels, of an (S, C, LANES) group; work: (>= 6, S, C,
-    LANES) scratch. Taylor polynomial of degree 14 (Paterson-Stockmeyer) on a scaled by 2**-s
-    per lane so that its 1-norm is <= THETA (truncation < 1e-16), squared back per lane, then
-    squared level by level: the binary fractions of the step come for free."""
+    """Write out[j] = expm(a h / 2**j), j = 0..levels, of an (S, C, LANES) group.
+
+    work: (>= 6, S, C, LANES) scratch. Taylor polynomial of degree 14 (Paterson-Stockmeyer) on
+    a scaled by 2**-s per lane so that its 1-norm is <= THETA (truncation < 1e-16), squared
+    back per lane, then squared level by level: the binary fractions of the step come for free.
+    """
     s = a.shape[0]
     x, x2, x3, x4, acc, tmp = work[0], work[1], work[2], work[3], work[4], work[5]
     scale = h / 2.0 ** levels

@@ -67,8 +67,10 @@ LAW_SIGNATURE = _signature()
 
 
 def compile_law(force: Callable) -> Callable | None:
-    """The fast path of a law: ``force`` (a module-level function) compiled for LAW_SIGNATURE,
-    cached on disk; None where numba is not installed."""
+    """Return the fast path of a law: ``force`` compiled for LAW_SIGNATURE, cached on disk.
+
+    ``force`` is a module-level function; None where numba is not installed.
+    """
     if LAW_SIGNATURE is None:
         return None
     return jit.njit(LAW_SIGNATURE)(force)
@@ -87,8 +89,11 @@ class ElementLaw(Protocol):
 
 
 class LegacyLaw:
-    """Adapter for a law of the first protocol (``init_state(n_sets, n_elements)`` -> dict,
-    ``extra_force(delta, ddelta, k, c, params, state)`` -> (R, E) N): NumPy loop only."""
+    """Adapter for a law of the first protocol: NumPy loop only.
+
+    The protocol: ``init_state(n_sets, n_elements)`` -> dict,
+    ``extra_force(delta, ddelta, k, c, params, state)`` -> (R, E) N.
+    """
 
     kernel = None
 
@@ -106,8 +111,10 @@ class LegacyLaw:
 
 
 def kernel_of(law) -> Callable | None:
-    """The compiled kernel of a protocol law (unbound if it was stored as a plain class
-    attribute), or None."""
+    """Return the compiled kernel of a protocol law, or None.
+
+    Unbound if it was stored as a plain class attribute.
+    """
     kernel = getattr(law, 'kernel', None)
     return getattr(kernel, '__func__', kernel)
 

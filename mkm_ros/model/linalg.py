@@ -1,5 +1,6 @@
-"""Linear algebra of the Kelvin chain for a batch of parameter sets: checks, system matrices,
-matrix exponentials.
+"""Linear algebra of the Kelvin chain for a batch of parameter sets.
+
+Checks, system matrices, matrix exponentials.
 
 Equations of motion (seed paper, Eqs. 7-13), written with SAE X forward and element compression
 ``delta_i = x_i - x_(i+1)`` and compressive element force ``F_i = k_i delta_i + c_i ddelta_i``::
@@ -35,9 +36,12 @@ def as_batch(k, c, n_elements: int) -> tuple[np.ndarray, np.ndarray]:
 
 
 def checked_batch(k, c, n_elements: int) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-    """(k, c, valid): k, c as (P, E) C-ordered arrays with every invalid set (a k <= 0, a c < 0
-    or a non-finite value) replaced by ones so it integrates harmlessly; valid (P,) marks the
-    others. The one place that decides what a valid Kelvin element is."""
+    """Return (k, c, valid): k, c as (P, E) C-ordered arrays, invalid sets replaced by ones.
+
+    An invalid set (a k <= 0, a c < 0 or a non-finite value) is replaced by ones so it
+    integrates harmlessly; valid (P,) marks the others. The one place that decides what a
+    valid Kelvin element is.
+    """
     k, c = as_batch(k, c, n_elements)
     valid = np.all(np.isfinite(k) & np.isfinite(c) & (k > 0) & (c >= 0), axis=1)
     k = np.ascontiguousarray(np.where(valid[:, None], k, 1.0))
@@ -46,7 +50,7 @@ def checked_batch(k, c, n_elements: int) -> tuple[np.ndarray, np.ndarray, np.nda
 
 
 def system_matrices(m: np.ndarray, k: np.ndarray, c: np.ndarray) -> np.ndarray:
-    """A (P, 2N, 2N) of the free chain for state [x, v]: dz/dt = A z + B f, B = [0; 1/m]."""
+    """Return A (P, 2N, 2N) of the free chain for state [x, v]: dz/dt = A z + B f, B = [0; 1/m]."""
     p, e = k.shape
     n = e + 1
     stiff = np.zeros((p, n, n))
@@ -65,8 +69,11 @@ def system_matrices(m: np.ndarray, k: np.ndarray, c: np.ndarray) -> np.ndarray:
 
 
 def hold_front(a: np.ndarray) -> np.ndarray:
-    """The matrices of the contact mode: the barrier holds the front mass, so the rows of its
-    position and velocity vanish (works on [x, v] states, with or without appended inputs)."""
+    """Return the matrices of the contact mode.
+
+    The barrier holds the front mass, so the rows of its position and velocity vanish (works on
+    [x, v] states, with or without appended inputs).
+    """
     n = a.shape[-2] // 2
     held = a.copy()
     held[..., [n - 1, 2 * n - 1], :] = 0.0
@@ -74,10 +81,12 @@ def hold_front(a: np.ndarray) -> np.ndarray:
 
 
 def expm_batch(a: np.ndarray) -> np.ndarray:
-    """Matrix exponential of a stack (P, S, S): scaling and squaring with a [13/13] Pade
-    approximant (Higham 2005), vectorised over the stack (scipy's expm loops over it). The
-    squarings are chosen per matrix, so a parameter set gets the same bits alone or in any
-    batch."""
+    """Matrix exponential of a stack (P, S, S).
+
+    Scaling and squaring with a [13/13] Pade approximant (Higham 2005), vectorised over the
+    stack (scipy's expm loops over it). The squarings are chosen per matrix, so a parameter set
+    gets the same bits alone or in any batch.
+    """
     b = _PADE13
     norm = np.abs(a).sum(axis=-2).max(axis=-1)
     with np.errstate(divide='ignore'):
@@ -98,9 +107,11 @@ def expm_batch(a: np.ndarray) -> np.ndarray:
 
 
 def input_matrix(m: np.ndarray, k: np.ndarray, c: np.ndarray, held: bool) -> np.ndarray:
-    """(P, 3N, 3N) generator of [x, v, u] with mass forces u (N, SAE X) held constant:
+    """Return the (P, 3N, 3N) generator of [x, v, u] with mass forces u (N, SAE X) held.
+
     expm of it times h is [[Phi, Gamma], [0, I]]. held: the contact mode (front mass held by
-    the barrier)."""
+    the barrier).
+    """
     p, e = k.shape
     n = e + 1
     s = 2 * n
@@ -114,7 +125,9 @@ def input_matrix(m: np.ndarray, k: np.ndarray, c: np.ndarray, held: bool) -> np.
 
 def step_matrices(m: np.ndarray, k: np.ndarray, c: np.ndarray, h_s: float,
                   held: bool) -> np.ndarray:
-    """[Phi | Gamma] (P, 2N, 3N) of one step h_s with mass forces u held over it:
-    z(t + h) = Phi z(t) + Gamma u (see ``input_matrix``)."""
+    """Return [Phi | Gamma] (P, 2N, 3N) of one step h_s with mass forces u held over it.
+
+    z(t + h) = Phi z(t) + Gamma u (see ``input_matrix``).
+    """
     s = 2 * (k.shape[1] + 1)
     return expm_batch(input_matrix(m, k, c, held) * h_s)[:, :s, :]

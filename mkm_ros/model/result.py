@@ -34,10 +34,12 @@ def crush_m(x: np.ndarray, kind: str) -> np.ndarray:
 
 @dataclass
 class BodyResponse:
-    """What an objective reads of P responses (``simulate(..., outputs='body')``): the body
-    acceleration (P, T), m/s², SAE X (negative while decelerating), the crush (P, T), m (see
-    ``crush_m``), contact (P, T) and stable (P,), on the grid t_s. Duck-types the three
-    properties of SimResult a score uses."""
+    """What an objective reads of P responses (``simulate(..., outputs='body')``).
+
+    The body acceleration (P, T), m/s², SAE X (negative while decelerating), the crush (P, T),
+    m (see ``crush_m``), contact (P, T) and stable (P,), on the grid t_s. Duck-types the three
+    properties of SimResult a score uses.
+    """
 
     t_s: np.ndarray
     body_accel_mps2: np.ndarray
@@ -99,8 +101,10 @@ class SimResult:
         return out
 
     def as_table(self, index: int = 0) -> dict[str, np.ndarray]:
-        """Parameter set ``index`` as ordered columns {name: (T,) array}: t_s, then x, v, a of
-        every mass (x1_m, v1_mps, a1_mps2, ...), then deformation_m."""
+        """Return parameter set ``index`` as ordered columns {name: (T,) array}.
+
+        t_s, then x, v, a of every mass (x1_m, v1_mps, a1_mps2, ...), then deformation_m.
+        """
         cols = {'t_s': self.t_s}
         for i in range(self.x.shape[-1]):
             cols[f'x{i + 1}_m'] = self.x[index, :, i]
@@ -120,8 +124,10 @@ class SimResult:
         return buf.getvalue()
 
     def to_csv(self, path_or_buffer, index: int = 0, comments=()) -> None:
-        """Write ``csv_text(index, comments)`` to a text buffer, or to a path atomically (a
-        temporary file beside it, then a rename)."""
+        """Write ``csv_text(index, comments)`` to a text buffer, or to a path atomically.
+
+        Atomically: a temporary file beside it, then a rename.
+        """
         text = self.csv_text(index, comments)
         if hasattr(path_or_buffer, 'write'):
             path_or_buffer.write(text)
@@ -138,7 +144,7 @@ class SimResult:
             raise
 
     def body(self) -> BodyResponse:
-        """The objective's view of this result."""
+        """Return the objective's view of this result."""
         return BodyResponse(self.t_s, self.body_accel_mps2, self.deformation_m, self.contact,
                             self.stable, self.chain, self.scenario)
 

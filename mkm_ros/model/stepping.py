@@ -89,8 +89,11 @@ def simulate_stepping(chain: Chain, k, c, scenario: Scenario, laws: Sequence = (
 
 
 def _run_numpy(run: Run):
-    """The reference loop. Returns time-first z (T, P, 2N), element forces (T, P, E), mass
-    forces of the laws (T, P, N), contact (T, P) and alive (P,)."""
+    """Run the reference loop.
+
+    Returns time-first z (T, P, 2N), element forces (T, P, E), mass forces of the laws
+    (T, P, N), contact (T, P) and alive (P,).
+    """
     k, c = run.k, run.c
     p, e = k.shape
     n = e + 1

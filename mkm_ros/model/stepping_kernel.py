@@ -21,7 +21,7 @@ from mkm_ros.model.laws import compile_law, kernel_of
 
 
 def _no_force(t_s, h_s, x, v, delta, ddelta, k, c, params, state, element_out, mass_out):
-    """A law that adds nothing (stands in for 'no laws': the loop always gets a tuple)."""
+    """Add nothing: the law that stands in for 'no laws' (the loop always gets a tuple)."""
 
 
 _NO_LAW = compile_law(_no_force)
@@ -133,8 +133,11 @@ def _unpack(zu, x, v, delta, ddelta, extra, mass):
 @njit
 def _rows(mats_t, cur, zu, front, k, c, barrier, step, record, col, x, v, delta, ddelta,
           extra, mass, contact, z_out, f_out, u_out, c_out, alive):
-    """Every row after the laws ran: contact switch, output sample, blow-up check, then the
-    inputs of the exact advance (mass forces held over the substep), lane-innermost."""
+    """Finish every row after the laws ran, lane-innermost.
+
+    Contact switch, output sample, blow-up check, then the inputs of the exact advance (mass
+    forces held over the substep).
+    """
     e = k.shape[1]
     n = e + 1
     s = 2 * n
@@ -179,8 +182,11 @@ def _rows(mats_t, cur, zu, front, k, c, barrier, step, record, col, x, v, delta,
 
 @njit
 def _flip(r, mats_t, cur, zu, x, v, contact):
-    """Barrier contact of row r changes: released when the last element (with the laws'
-    forces) would pull the front mass, restored (the front mass stopped) when it is back."""
+    """Switch the barrier contact of row r when it changes.
+
+    Released when the last element (with the laws' forces) would pull the front mass, restored
+    (the front mass stopped) when it is back.
+    """
     n = x.shape[1]
     g, lane = r // LANES, r % LANES
     if not contact[r]:
@@ -194,7 +200,7 @@ def _flip(r, mats_t, cur, zu, x, v, contact):
 
 @njit
 def _blown_up(x, v) -> bool:
-    """A non-finite state or a displacement beyond stepping.BLOWUP_M (1 km)."""
+    """Return True on a non-finite state or a displacement beyond stepping.BLOWUP_M (1 km)."""
     for i in range(x.shape[0]):
         if not (np.isfinite(x[i]) and np.isfinite(v[i])) or abs(x[i]) > 1.0e3:
             return True

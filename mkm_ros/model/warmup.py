@@ -18,7 +18,7 @@ from mkm_ros.model.simulate import simulate, simulate_stepping
 
 
 def _quiet_force(t_s, h_s, x, v, delta, ddelta, k, c, params, state, element_out, mass_out):
-    """A law adding no force, to compile the stepping loop with laws."""
+    """Add no force: a law to compile the stepping loop with laws."""
 
 
 class _QuietLaw:
