@@ -25,6 +25,7 @@ Run: PYTHONPATH=. .venv/bin/python benchmarks/bench_kernel.py [--repeat 5] [--na
 from __future__ import annotations
 
 import argparse
+import ast
 import os
 import subprocess
 import sys
@@ -279,21 +280,43 @@ class FastPlastic:
         return np.hstack([np.zeros_like(k), r * k, limit])
 
 
+def git_source(path: str) -> str:
+    """Return the text of ``path`` as it was at OLD_COMMIT."""
+    return subprocess.run(['git', 'show', f'{OLD_COMMIT}:{path}'], capture_output=True,
+                          text=True, check=True, cwd=ROOT).stdout
+
+
 def old_model():
     """mkm_ros.model.simulate as it was at OLD_COMMIT, as a temporary module."""
-    src = subprocess.run(['git', 'show', f'{OLD_COMMIT}:mkm_ros/model/simulate.py'],
-                         capture_output=True, text=True, check=True, cwd=ROOT).stdout
+    src = git_source('mkm_ros/model/simulate.py')
     mod = types.ModuleType('old_simulate')
     sys.modules[mod.__name__] = mod  # its dataclasses look their module up
     exec(compile(src, f'{OLD_COMMIT}:mkm_ros/model/simulate.py', 'exec'), mod.__dict__)
     return mod
 
 
+def old_plastic_law(context_class):
+    """Load the plastic law class as it was at OLD_COMMIT, in the protocol its loop calls.
+
+    ``init_state(n_sets, n_elements)`` -> dict and ``extra_force(...)`` -> (R, E) N; loaded
+    from diagnosis/effects.py of that commit (its own LawContext's ``stiffness`` is today's).
+    """
+    path = 'mkm_ros/diagnosis/effects.py'
+    tree = ast.parse(git_source(path))
+    node = next(n for n in tree.body
+                if isinstance(n, ast.ClassDef) and n.name == 'PlasticUnloadingLaw')
+    space = {'np': np, 'LawContext': context_class}
+    exec(compile(ast.Module([node], []), f'{OLD_COMMIT}:{path}', 'exec'), space)
+    return space['PlasticUnloadingLaw']
+
+
 def stepping(args) -> None:
-    from mkm_ros.diagnosis.effects import LawContext, PlasticUnloadingLaw
+    from mkm_ros.diagnosis.effects.unloading import PlasticUnloadingLaw
+    from mkm_ros.model.extended import LawContext
+    old_law = old_plastic_law(LawContext)
     problem = build_problem(load_settings(default_config_path()), load_acd(None))
     sc = replace(problem.scenario, substeps=4)
-    ctx = LawContext.from_problem(problem, 4)
+    ctx = LawContext.of(problem.chain, sc, 4)
     rng = np.random.default_rng(2)
     lo, hi = np.log10(problem.lower), np.log10(problem.upper)
     x = 10 ** rng.uniform(lo, hi, (200, lo.size))
@@ -304,7 +327,7 @@ def stepping(args) -> None:
     old = old_model()
     ours = best_time(lambda: simulate_stepping(chain, k, c, sc, [FastPlastic(ctx)] * 5, params,
                                                blocks), args.repeat)
-    before = best_time(lambda: old.simulate_stepping(chain, k, c, sc, [PlasticUnloadingLaw(
+    before = best_time(lambda: old.simulate_stepping(chain, k, c, sc, [old_law(
         ctx)] * 5, params, blocks), max(1, args.repeat // 2))
     jit.use_compiled(False)
     try:
@@ -313,7 +336,7 @@ def stepping(args) -> None:
     finally:
         jit.use_compiled(True)
     a_new = simulate_stepping(chain, k, c, sc, [FastPlastic(ctx)] * 5, params, blocks)
-    a_old = old.simulate_stepping(chain, k, c, sc, [PlasticUnloadingLaw(ctx)] * 5, params,
+    a_old = old.simulate_stepping(chain, k, c, sc, [old_law(ctx)] * 5, params,
                                   blocks)
     ok = a_new.stable & a_old.stable
     rows = np.abs(a_new.a[ok] - a_old.a[ok]).max(axis=(1, 2)) / np.abs(a_old.a[ok]).max()
