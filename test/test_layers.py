@@ -8,6 +8,9 @@ statement, also those inside functions): layers only look down, no cycles, ROS o
     diagnosis/
     reporting/  logging/
     cli/  nodes/  __main__               (fronts; neither imports the other)
+
+And the house rules of issue 9 on every Python file of mkm_ros/, test/, benchmarks/ and launch/
+(ast again): a file has fewer than 500 lines, a function or method at most 80.
 """
 import ast
 from pathlib import Path
@@ -150,3 +153,60 @@ def test_the_checks_see_a_violation():
     assert 'mkm_ros.errors' in imports_of(src)
     assert any(part(m) == 'reporting' for m in GRAPH['mkm_ros.cli.fit'])
     assert RANK[part('mkm_ros.cli.fit')] > RANK[part('mkm_ros.fitting.fit')]
+
+
+REPO = PACKAGE.parent
+HOUSE_ROOTS = ('mkm_ros', 'test', 'benchmarks', 'launch')
+MAX_FILE_LINES = 499  # under 500
+MAX_FUNCTION_LINES = 80
+
+
+def house_files() -> list[Path]:
+    return sorted(p for root in HOUSE_ROOTS for p in (REPO / root).rglob('*.py')
+                  if '__pycache__' not in p.parts)
+
+
+def long_functions(source: str, limit: int = MAX_FUNCTION_LINES) -> list[tuple[str, int]]:
+    """Return (qualified name, lines) of every function or method of source over limit lines.
+
+    A function's lines run from its ``def`` to its last line (decorators not counted); nested
+    functions and methods are checked on their own too.
+    """
+    out = []
+
+    def visit(node, prefix):
+        for child in ast.iter_child_nodes(node):
+            if isinstance(child, (ast.FunctionDef, ast.AsyncFunctionDef, ast.ClassDef)):
+                name = prefix + child.name
+                if not isinstance(child, ast.ClassDef):
+                    lines = child.end_lineno - child.lineno + 1
+                    if lines > limit:
+                        out.append((name, lines))
+                visit(child, name + '.')
+            else:
+                visit(child, prefix)
+
+    visit(ast.parse(source), '')
+    return out
+
+
+def test_files_are_under_500_lines():
+    big = sorted((p.relative_to(REPO).as_posix(), n) for p in house_files()
+                 if (n := len(p.read_text().splitlines())) > MAX_FILE_LINES)
+    assert big == []
+
+
+def test_functions_are_at_most_80_lines():
+    long = sorted((p.relative_to(REPO).as_posix(), name, n) for p in house_files()
+                  for name, n in long_functions(p.read_text()))
+    assert long == []
+
+
+def test_the_house_checks_see_a_long_function():
+    """An 80-line function passes; an 81-line method and a nested function are found."""
+    fits = 'def fits():\n' + '    x = 0\n' * 79
+    method = 'class C:\n    def method(self):\n' + '        x = 0\n' * 80
+    nested = 'def outer():\n    def inner():\n' + '        x = 0\n' * 80
+    assert long_functions(fits) == []
+    assert long_functions(fits + method) == [('C.method', 81)]
+    assert long_functions(nested) == [('outer', 82), ('outer.inner', 81)]

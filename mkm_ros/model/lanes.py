@@ -31,92 +31,58 @@ def mat_vec(m_t, vec, out, rows, cols):
     """Write out = M vec in every lane.
 
     out[i, lane] = sum_q m_t[q, i, lane] vec[q, lane] for q < rows, i < cols (a multiple of 4),
-    on flat C-order arrays (rows, cols, LANES), (rows, LANES), (cols, LANES). Written out lane
-    by lane, four outputs at a time, with unsigned offsets: the accumulators stay in vector
-    registers (numba's own loops would keep them in memory, three times slower). fastmath only
-    contracts a*b + c into one fused multiply-add, the same instruction in every lane.
+    on flat C-order arrays (rows, cols, LANES), (rows, LANES), (cols, LANES). Four outputs at a
+    time, each a tuple of its LANES lanes (``_lanes``, ``_fma``, ``_store``: inlined, written
+    out lane by lane with unsigned offsets): the accumulators stay in vector registers (numba's
+    own loops would keep them in memory, three times slower). fastmath only contracts a*b + c
+    into one fused multiply-add, the same instruction in every lane.
     """
     for ib in range(0, cols, 4):
-        a00 = a01 = a02 = a03 = a04 = a05 = a06 = a07 = 0.0
-        a10 = a11 = a12 = a13 = a14 = a15 = a16 = a17 = 0.0
-        a20 = a21 = a22 = a23 = a24 = a25 = a26 = a27 = 0.0
-        a30 = a31 = a32 = a33 = a34 = a35 = a36 = a37 = 0.0
+        a0 = a1 = a2 = a3 = _ZERO
         for q in range(rows):
-            vo = uint64(q * LANES)
+            v = _lanes(vec, uint64(q * LANES))
             mo = uint64((q * cols + ib) * LANES)
-            v0 = vec[vo + uint64(0)]
-            v1 = vec[vo + uint64(1)]
-            v2 = vec[vo + uint64(2)]
-            v3 = vec[vo + uint64(3)]
-            v4 = vec[vo + uint64(4)]
-            v5 = vec[vo + uint64(5)]
-            v6 = vec[vo + uint64(6)]
-            v7 = vec[vo + uint64(7)]
-            a00 += m_t[mo + uint64(0)] * v0
-            a01 += m_t[mo + uint64(1)] * v1
-            a02 += m_t[mo + uint64(2)] * v2
-            a03 += m_t[mo + uint64(3)] * v3
-            a04 += m_t[mo + uint64(4)] * v4
-            a05 += m_t[mo + uint64(5)] * v5
-            a06 += m_t[mo + uint64(6)] * v6
-            a07 += m_t[mo + uint64(7)] * v7
-            a10 += m_t[mo + uint64(8)] * v0
-            a11 += m_t[mo + uint64(9)] * v1
-            a12 += m_t[mo + uint64(10)] * v2
-            a13 += m_t[mo + uint64(11)] * v3
-            a14 += m_t[mo + uint64(12)] * v4
-            a15 += m_t[mo + uint64(13)] * v5
-            a16 += m_t[mo + uint64(14)] * v6
-            a17 += m_t[mo + uint64(15)] * v7
-            a20 += m_t[mo + uint64(16)] * v0
-            a21 += m_t[mo + uint64(17)] * v1
-            a22 += m_t[mo + uint64(18)] * v2
-            a23 += m_t[mo + uint64(19)] * v3
-            a24 += m_t[mo + uint64(20)] * v4
-            a25 += m_t[mo + uint64(21)] * v5
-            a26 += m_t[mo + uint64(22)] * v6
-            a27 += m_t[mo + uint64(23)] * v7
-            a30 += m_t[mo + uint64(24)] * v0
-            a31 += m_t[mo + uint64(25)] * v1
-            a32 += m_t[mo + uint64(26)] * v2
-            a33 += m_t[mo + uint64(27)] * v3
-            a34 += m_t[mo + uint64(28)] * v4
-            a35 += m_t[mo + uint64(29)] * v5
-            a36 += m_t[mo + uint64(30)] * v6
-            a37 += m_t[mo + uint64(31)] * v7
+            a0 = _fma(a0, m_t, mo, v)
+            a1 = _fma(a1, m_t, mo + uint64(LANES), v)
+            a2 = _fma(a2, m_t, mo + uint64(2 * LANES), v)
+            a3 = _fma(a3, m_t, mo + uint64(3 * LANES), v)
         oo = uint64(ib * LANES)
-        out[oo + uint64(0)] = a00
-        out[oo + uint64(1)] = a01
-        out[oo + uint64(2)] = a02
-        out[oo + uint64(3)] = a03
-        out[oo + uint64(4)] = a04
-        out[oo + uint64(5)] = a05
-        out[oo + uint64(6)] = a06
-        out[oo + uint64(7)] = a07
-        out[oo + uint64(8)] = a10
-        out[oo + uint64(9)] = a11
-        out[oo + uint64(10)] = a12
-        out[oo + uint64(11)] = a13
-        out[oo + uint64(12)] = a14
-        out[oo + uint64(13)] = a15
-        out[oo + uint64(14)] = a16
-        out[oo + uint64(15)] = a17
-        out[oo + uint64(16)] = a20
-        out[oo + uint64(17)] = a21
-        out[oo + uint64(18)] = a22
-        out[oo + uint64(19)] = a23
-        out[oo + uint64(20)] = a24
-        out[oo + uint64(21)] = a25
-        out[oo + uint64(22)] = a26
-        out[oo + uint64(23)] = a27
-        out[oo + uint64(24)] = a30
-        out[oo + uint64(25)] = a31
-        out[oo + uint64(26)] = a32
-        out[oo + uint64(27)] = a33
-        out[oo + uint64(28)] = a34
-        out[oo + uint64(29)] = a35
-        out[oo + uint64(30)] = a36
-        out[oo + uint64(31)] = a37
+        _store(out, oo, a0)
+        _store(out, oo + uint64(LANES), a1)
+        _store(out, oo + uint64(2 * LANES), a2)
+        _store(out, oo + uint64(3 * LANES), a3)
+
+
+_ZERO = (0.0,) * LANES
+
+
+@njit(inline='always')
+def _lanes(arr, o):
+    """Return the LANES values arr[o], arr[o + 1], ... as a tuple (one vector register)."""
+    return (arr[o], arr[o + uint64(1)], arr[o + uint64(2)], arr[o + uint64(3)],
+            arr[o + uint64(4)], arr[o + uint64(5)], arr[o + uint64(6)], arr[o + uint64(7)])
+
+
+@njit(inline='always')
+def _fma(acc, m_t, o, v):
+    """Return acc + m_t[o:o + LANES] * v lane by lane (a fused multiply-add in mat_vec)."""
+    m = _lanes(m_t, o)
+    return (acc[0] + m[0] * v[0], acc[1] + m[1] * v[1], acc[2] + m[2] * v[2],
+            acc[3] + m[3] * v[3], acc[4] + m[4] * v[4], acc[5] + m[5] * v[5],
+            acc[6] + m[6] * v[6], acc[7] + m[7] * v[7])
+
+
+@njit(inline='always')
+def _store(out, o, acc):
+    """Write the LANES values of acc to out[o], out[o + 1], ..."""
+    out[o] = acc[0]
+    out[o + uint64(1)] = acc[1]
+    out[o + uint64(2)] = acc[2]
+    out[o + uint64(3)] = acc[3]
+    out[o + uint64(4)] = acc[4]
+    out[o + uint64(5)] = acc[5]
+    out[o + uint64(6)] = acc[6]
+    out[o + uint64(7)] = acc[7]
 
 
 @njit(error_model='numpy')
