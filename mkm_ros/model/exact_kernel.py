@@ -134,8 +134,8 @@ def _group(m, k, c, force_n, barrier, v0, h, steps, sub, levels, powers, x, v, a
                 if g[lane] < 0:
                     _event(y, yn, lane, held, free, com, k, c, m, w, powers, phi_t, levels,
                            (step - 1) * h, h)
-        for q in range(yf.size):
-            yf[q] = ynf[q]
+        y, yn = yn, y  # the two state buffers trade places: no copy
+        yf, ynf = ynf, yf
         if step == due:
             _record(y, free, held, m_inv, k, c, force_n, com, w, step * h, x, v, a, contact,
                     g0, step // sub, scratch, full, barrier)
@@ -189,7 +189,9 @@ def _advance(phi_t, lane, y, out):
         out[i, 0] = acc
 
 
-@njit(error_model='numpy')
+# inlined into the step loop: as a call it cost more than its work (the array
+# arguments of a call are reference-counted)
+@njit(error_model='numpy', inline='always')
 def _switching(y, held, k, c, com, w, t, g):
     """Write the switching function of every lane into g (see ``_switch``), in one pass.
 
@@ -258,7 +260,8 @@ def _switch_mode(y, held, m, com, w, t):
         y[2 * e - 1] += v_front
 
 
-@njit(error_model='numpy')
+# inlined into the step loop, like _switching
+@njit(error_model='numpy', inline='always')
 def _record(y, free, held, m_inv, k, c, force_n, com, w, t, x, v, a, contact, g0, col,
             scratch, full, barrier):
     """Output sample col: every mass (``_sample``) or only what an objective reads."""
@@ -284,7 +287,8 @@ def _record(y, free, held, m_inv, k, c, force_n, com, w, t, x, v, a, contact, g0
         contact[col, g0 + lane] = held[lane]
 
 
-@njit(error_model='numpy')
+# inlined into the step loop, like _switching
+@njit(error_model='numpy', inline='always')
 def _sample(y, free, held, m_inv, k, c, force_n, com, w, t, x, v, a, contact, g0, col,
             scratch):
     """Write x, v, a of every mass and the contact flag of the group's lanes at time t.
