@@ -2,8 +2,9 @@
 
 A group stores its matrices as (S, C, LANES) arrays (row, column, lane; C = S rounded up to a
 multiple of 4, the extra columns zero) so that one vector instruction serves all eight lanes.
-``mat_vec`` is the one hand-unrolled kernel (products of matrix and vector, and by rows the
-matrix products of ``mat_mul``); ``expm_levels`` builds exp(A h / 2**j) from it. A lane's
+``mat_vec`` is the hand-unrolled kernel (products of matrix and vector; ``mat_mul`` takes the
+rows of a matrix product two at a time in the same order); ``expm_levels`` builds
+exp(A h / 2**j) from them. A lane's
 arithmetic never depends on the other lanes (per-lane scaling and squaring), so a matrix gets
 the same bits in any lane of any group.
 """
@@ -89,12 +90,45 @@ def _store(out, o, acc):
 def mat_mul(a, b, out):
     """Write out = a @ b in every lane, for (S, C, LANES) groups.
 
-    Only the first S columns of a count; out's extra columns come out zero when b's are.
+    Only the first S columns of a count; out's extra columns come out zero when b's are. Two
+    rows of out at a time (``_two_rows``), so that they share the loads of b; every element
+    is still summed in the order of ``mat_vec`` (the same bits).
     """
     s, cols = a.shape[0], a.shape[1]
     bf = b.reshape(-1)
-    for i in range(s):
-        mat_vec(bf, a[i].reshape(-1), out[i].reshape(-1), s, cols)
+    for i in range(0, s - 1, 2):
+        _two_rows(bf, a[i].reshape(-1), a[i + 1].reshape(-1), out[i].reshape(-1),
+                  out[i + 1].reshape(-1), s, cols)
+    if s % 2:
+        mat_vec(bf, a[s - 1].reshape(-1), out[s - 1].reshape(-1), s, cols)
+
+
+@njit(error_model='numpy', fastmath={'contract'})
+def _two_rows(m_t, va, vb, oa, ob, rows, cols):
+    """Write oa = M va and ob = M vb in every lane (``mat_vec`` twice, M's loads shared)."""
+    for ib in range(0, cols, 4):
+        a0 = a1 = a2 = a3 = b0 = b1 = b2 = b3 = _ZERO
+        for q in range(rows):
+            x = _lanes(va, uint64(q * LANES))
+            y = _lanes(vb, uint64(q * LANES))
+            mo = uint64((q * cols + ib) * LANES)
+            a0 = _fma(a0, m_t, mo, x)
+            b0 = _fma(b0, m_t, mo, y)
+            a1 = _fma(a1, m_t, mo + uint64(LANES), x)
+            b1 = _fma(b1, m_t, mo + uint64(LANES), y)
+            a2 = _fma(a2, m_t, mo + uint64(2 * LANES), x)
+            b2 = _fma(b2, m_t, mo + uint64(2 * LANES), y)
+            a3 = _fma(a3, m_t, mo + uint64(3 * LANES), x)
+            b3 = _fma(b3, m_t, mo + uint64(3 * LANES), y)
+        oo = uint64(ib * LANES)
+        _store(oa, oo, a0)
+        _store(oa, oo + uint64(LANES), a1)
+        _store(oa, oo + uint64(2 * LANES), a2)
+        _store(oa, oo + uint64(3 * LANES), a3)
+        _store(ob, oo, b0)
+        _store(ob, oo + uint64(LANES), b1)
+        _store(ob, oo + uint64(2 * LANES), b2)
+        _store(ob, oo + uint64(3 * LANES), b3)
 
 
 @njit(error_model='numpy')
@@ -139,9 +173,11 @@ def expm_levels(a, h, levels, out, work):
                     acc[i, j, lane] = val if q == 3 else tmp[i, j, lane] + val
     for it in range(squarings.max()):
         mat_mul(acc, acc, tmp)
-        for lane in range(LANES):
-            if squarings[lane] > it:
-                acc[:, :, lane] = tmp[:, :, lane]
+        for i in range(s):  # loops, not a view per lane: the lanes that still square take it
+            for j in range(a.shape[1]):
+                for lane in range(LANES):
+                    if squarings[lane] > it:
+                        acc[i, j, lane] = tmp[i, j, lane]
     out[levels] = acc
     for j in range(levels - 1, -1, -1):
         mat_mul(out[j + 1], out[j + 1], out[j])
