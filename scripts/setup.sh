@@ -52,6 +52,13 @@ for exe in mkm bench simulator optimizer logger replay; do
 done
 # numba compiles the model's kernels once per machine and caches them beside the sources: do it
 # now for the source tree (tests) and the installed copy (mkm, nodes) rather than at first use
+# numba checks a cached kernel against its own file only, not against the kernels it calls in
+# other files: when any kernel source changed, drop every cached kernel before compiling
+stamp="$(grep -rl --include='*.py' 'jit' mkm_ros | sort | xargs cat | sha256sum | cut -c1-64)"
+if [ "$(cat .venv/.kernel-sources 2>/dev/null)" != "$stamp" ]; then
+  find mkm_ros install -name '*.nbi' -o -name '*.nbc' 2>/dev/null | xargs -r rm -f
+  echo "$stamp" > .venv/.kernel-sources
+fi
 echo "setup: compiling the model's kernels (cached after the first time)" >&2
 .venv/bin/python -m mkm_ros.model.warmup >&2
 (cd / && "$root/.venv/bin/python" -m mkm_ros.model.warmup) >&2

@@ -1,20 +1,12 @@
 """Which files the lint tests check (test_flake8.py, test_pep257.py).
 
-Every Python file of the package, its tests, launch files and benchmarks, except PENDING: the
-files still waiting for the cleanup pass. The lead empties PENDING after that pass, so the lint
-tests then cover the whole tree, as ament_python packages' test_flake8/test_pep257 do.
+Every Python file of the package, its tests, launch files and benchmarks, as ament_python
+packages' test_flake8/test_pep257 check theirs.
 """
-from fnmatch import fnmatch
 from pathlib import Path
 
 REPO = Path(__file__).resolve().parents[1]
 ROOTS = ('mkm_ros', 'test', 'launch', 'benchmarks', 'setup.py')
-PENDING = (  # lead: empty this tuple when their owners have cleaned these files
-    # speed
-    'mkm_ros/model/*', 'mkm_ros/metrics/*', 'mkm_ros/data/ev5.py', 'mkm_ros/fitting/anchor.py',
-    'benchmarks/bench_kernel*.py', 'benchmarks/bench_fit*.py', 'test/test_model.py',
-    'test/test_stepping*.py',
-)
 
 
 def files() -> list[str]:
@@ -23,8 +15,6 @@ def files() -> list[str]:
     for root in ROOTS:
         path = REPO / root
         found = [path] if path.is_file() else sorted(path.rglob('*.py'))
-        for f in found:
-            rel = f.relative_to(REPO).as_posix()
-            if '__pycache__' not in rel and not any(fnmatch(rel, p) for p in PENDING):
-                out.append(rel)
+        out += [rel for f in found
+                if '__pycache__' not in (rel := f.relative_to(REPO).as_posix())]
     return out

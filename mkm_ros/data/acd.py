@@ -176,10 +176,9 @@ class AcdData:
         return self
 
     def _validate_signals(self) -> None:
-        """Check the optional signals.
+        """Check the optional signals: NaN marks no valid data, inf is an error.
 
-        NaN marks no valid data, inf is an error; the barrier force must push the car rearwards
-        (negative peak in SAE X of the car).
+        The barrier force must push the car rearwards (negative peak in SAE X of the car).
         """
         for label, values in ((BARRIER_FORCE, self.barrier_force_N),
                               (ENGINE_ACCEL, self.engine_accel_mps2)):
