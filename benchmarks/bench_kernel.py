@@ -9,8 +9,9 @@
      contact switched per step;
    - ours: ``simulate(..., outputs='body')`` (the compiled exact path writing the body channels
      a body-acceleration objective reads), cold (first budget in a fresh process, imports and
-     loading the cached kernels included) and warm; ``FitProblem.errors`` (today's objective,
-     which reads every mass: full outputs); and the whole in-process ``fit``.
+     loading the cached kernels included) and warm; ``FitProblem.errors`` (what the fit calls: the
+     same body channels, then filtered like the data and scored); and the whole in-process
+     ``fit``.
 2. The stepping integrator on the diagnosis' workload: 5 candidate models x 40 particles in one
    batch, 4 substeps, the NHTSA barrier scenario, an elasto-plastic law per model: ours (compiled
    loop, the law's kernel), ours on its NumPy path, the implementation before the rewrite (loaded
@@ -234,8 +235,8 @@ def budget(kind: str, args) -> None:
           f'{setup:.2f} s)')
     print(f'  strong NumPy   : {strong:8.4f} s   -> ours is {strong / ours:5.1f}x faster '
           f'(target >= 8x); errors agree to {agree:.1e} (relative)')
-    print(f'  ours, errors() : {full:8.4f} s   (FitProblem.errors: every mass written out, the '
-          'objective filters and weighs them)')
+    print(f'  ours, errors() : {full:8.4f} s   (FitProblem.errors: the body channels, CFC '
+          'filtered like the data and scored)')
     print(f'  ours, whole fit: {fit_wall:8.4f} s   (PSO + objective + polish, in-process, warm)')
     if args.naive_iterations > 0:
         naive, best = naive_fit_time(problem, args.naive_iterations)

@@ -154,3 +154,24 @@ def test_bundled_test_masses_scaled_and_v0_taken():
     # the bottom engine accelerometer ends at 66.9 ms: the engine signal is scored until then
     eng = p.target.signals['engine_accel']
     assert p.target.t_s[eng.mask][-1] == pytest.approx(0.066)
+
+
+@pytest.mark.parametrize('kind', ['barrier', 'force'])
+def test_the_fit_scores_the_body_channels_alone_with_the_same_bits(kind):
+    """FitProblem.errors/residuals simulate only the body channels when nothing else is scored:
+    the errors and residuals are bit for bit those of a full SimResult (what a simulator node
+    scores); with the barrier force weighted every mass is written out again."""
+    problem = build_problem(load_settings(default_config_path(), {'scenario.kind': kind}),
+                            load_acd(None))
+    rng = np.random.default_rng(4)
+    x = np.exp(rng.uniform(np.log(problem.lower), np.log(problem.upper), (16, problem.lower.size)))
+    full = problem.simulate(x)
+    assert problem.objective.body_only
+    assert np.array_equal(problem.errors(x), problem.score(full))
+    assert np.array_equal(problem.residuals(x), problem.objective.residuals(full))
+    if kind == 'barrier':
+        both = build_problem(load_settings(default_config_path(),
+                                           {'objective.weights.barrier_force': 1.0}),
+                             load_acd(None))
+        assert not both.objective.body_only
+        assert np.array_equal(both.errors(x), both.score(both.simulate(x)))

@@ -118,6 +118,14 @@ class Objective:
     def names(self) -> list[str]:
         return [s.name for s in self.signals]
 
+    @property
+    def body_only(self) -> bool:
+        """Whether the body acceleration is all it scores (``outputs='body'`` then suffices).
+
+        The body channel of ``outputs='body'`` is bit for bit that of a full SimResult.
+        """
+        return self.names == ['body_accel']
+
     def model_signal(self, name: str, a: np.ndarray, deformation: np.ndarray | None = None,
                      cfc: int | None = None) -> np.ndarray:
         """Return the model curve (P, T) of signal ``name``, filtered with ``cfc``.
@@ -182,12 +190,18 @@ class Objective:
 
     # -- on a SimResult of the chain -------------------------------------------------------
     def residuals(self, sim) -> np.ndarray:
-        """(P, N) residual vectors of a chain SimResult."""
-        return self.residuals_of(self.curves(sim.a, sim.deformation_m), sim.stable)
+        """(P, N) residual vectors of a chain SimResult (a BodyResponse if ``body_only``)."""
+        return self.residuals_of(self.curves(_accel(sim), sim.deformation_m), sim.stable)
 
     def errors(self, sim) -> np.ndarray:
-        """(P,) errors, m/s², of a chain SimResult."""
-        return self.errors_of(self.curves(sim.a, sim.deformation_m), sim.stable)
+        """(P,) errors, m/s², of a chain SimResult (a BodyResponse if ``body_only``)."""
+        return self.errors_of(self.curves(_accel(sim), sim.deformation_m), sim.stable)
+
+
+def _accel(sim) -> np.ndarray:
+    """(P, T, N) accelerations of a SimResult; (P, T, 1), the body's, of a BodyResponse."""
+    a = getattr(sim, 'a', None)
+    return a if a is not None else sim.body_accel_mps2[..., None]
 
 
 def build_objective(target, weights: dict, chain, scenario_kind: str, dt_s: float,

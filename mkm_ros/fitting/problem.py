@@ -171,11 +171,16 @@ class FitProblem:
 
     def errors(self, x: np.ndarray) -> np.ndarray:
         """Evaluate the PSO objective: (P, 2E) candidates → (P,) errors in m/s²."""
-        return self.score(self.simulate(x))
+        return self.score(self.simulate(x, outputs=self._outputs))
 
     def residuals(self, x: np.ndarray) -> np.ndarray:
         """Evaluate the polish's objective: (P, 2E) candidates → (P, N) residuals, |r| = error."""
-        return self.objective.residuals(self.simulate(x))
+        return self.objective.residuals(self.simulate(x, outputs=self._outputs))
+
+    @property
+    def _outputs(self) -> str:
+        """What the objective reads: the body channels alone are several times cheaper."""
+        return 'body' if self.objective.body_only else 'all'
 
     def score(self, sim: SimResult) -> np.ndarray:
         """(P,) errors, m/s², of an unfiltered chain response (filtered here like the data)."""
