@@ -19,12 +19,10 @@ CI_SEED = 1
 SEED = int(os.environ.get('MKM_BLIND_SEED', CI_SEED))
 # measured at seed 1 (benchmarks/bench_blind.py): what the method says where it is wrong
 WRONG_AT_CI_SEED = {
-    'plateau_5m': 'unexplained: no effect accepted (crush_force_plateau gains nothing)',
-    'plateau_7m_g': 'partially_explained second_load_path instead of crush_force_plateau',
+    'plateau_5m': 'unexplained: crush_force_plateau gains 13 % but its BIC (-9.8) misses -10',
     'closing_gap_6m': 'none_needed: the chain absorbs the closing gap to the floor',
     'strain_rate_5m': 'partially_explained time_offset instead of rate_dependent_damping',
     'power_damper_6m': 'none_needed: the chain absorbs the power-law damper to the floor',
-    'trigger_early_5m': 'none_needed: a soft chain element absorbs the trigger delay',
     'trigger_early_8m_g': 'none_needed: a soft chain element absorbs the trigger delay',
     'tearing_mount_5m': 'none_needed: the tear is absorbed to the floor (outside case)',
 }

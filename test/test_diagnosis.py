@@ -15,6 +15,7 @@ from mkm_ros.diagnosis import residual as res
 from mkm_ros.diagnosis.effects.detach import DetachingMassLaw
 from mkm_ros.diagnosis.effects.load_path import SecondLoadPathLaw
 from mkm_ros.diagnosis.effects.mode import oscillator_response
+from mkm_ros.diagnosis.effects.stiffness import CrushForcePlateauLaw
 from mkm_ros.diagnosis.effects.unloading import PlasticUnloadingLaw
 from mkm_ros.diagnosis.floor import measure_floor
 from mkm_ros.diagnosis.flow import too_short, uniform_chain
@@ -128,6 +129,31 @@ def test_plastic_law_loads_along_k_unloads_along_ku_and_never_pulls():
     assert np.allclose(force[:11], 1.0e5 * path[:11])
     assert np.allclose(force[11:], np.maximum(1.0e4 - 4.0e5 * (0.1 - path[11:]), 0.0))
     assert force.min() >= 0.0
+
+
+def test_plateau_law_folds_at_f_unloads_along_k_and_keeps_only_the_elastic_part():
+    # k = 1e6 N/m, F = 5e4 N, h = 0.25: elastic to 5 cm, then 2.5e5 N/m over the plateau; back
+    # from 10 cm along k to the set dp = 5 cm, below it only h k (a folded rail does not pull);
+    # in tension before any fold it is the linear k (the law with F out of reach nests the chain)
+    law = CrushForcePlateauLaw(ctx_of(single_kelvin(1000.0), 1e-6))
+    k, c, p = np.array([[1.0e6]]), np.array([[0.0]]), np.array([[5.0e4, 0.25]])
+
+    def walk(path):
+        state, out = law.init_state(k, c, p), []
+        for d in path:
+            el, ms = np.zeros((1, 1)), np.zeros((1, 2))
+            law.force(0.0, 1e-6, np.zeros((1, 2)), np.zeros((1, 2)), np.array([[d]]),
+                      np.zeros((1, 1)), k, c, p, state, el, ms)
+            out.append(float(k[0, 0] * d + el[0, 0]))
+        return np.array(out)
+    up, down = np.linspace(0.0, 0.1, 21), np.linspace(0.1, 0.0, 21)
+    force = walk(np.concatenate([up, down]))
+    assert np.allclose(force[:21], np.where(up <= 0.05, 1.0e6 * up, 5.0e4 + 2.5e5 * (up - 0.05)))
+    peak = 5.0e4 + 2.5e5 * 0.05
+    want = np.where(down >= 0.05, peak - 1.0e6 * (0.1 - down), 2.5e5 * down)
+    assert np.allclose(force[21:], want)
+    tension = np.linspace(0.0, -0.05, 6)
+    assert np.allclose(walk(tension), 1.0e6 * tension)
 
 
 def test_second_load_path_engages_after_its_gap_between_engine_and_front():

@@ -42,6 +42,9 @@ from mkm_ros.fitting.fit import evaluate, fit
 
 MIN_CORRELATIONS = 3  # residual correlation lengths the record must run on after the pulse
 PULSE_LEVEL = 0.10  # the pulse lasts while the smoothed |a| is above 10 % of its peak
+# ...smoothed with its sign over 20 ms: a CFC 60 channel's noise (5 % of the peak in a noisy
+# test) averages down over ~8 of its 2.5 ms correlation lengths, a 60-150 ms pulse does not
+PULSE_SMOOTH_S = 0.020
 UNIFORM_ZETA = 0.1  # damping ratio of the uniform chain start (structural damping)
 PAIRS = 2  # the best accepted single is paired with this many runners-up
 
@@ -267,15 +270,17 @@ def _analysis(problem, cand: Candidate, noise, times, floor) -> res.ResidualAnal
 def too_short(problem, before) -> str | None:
     """Why the record is too short to judge, or None.
 
-    It must run on for MIN_CORRELATIONS residual correlation lengths after the pulse (smoothed |a|
-    over 5 ms above PULSE_LEVEL of its peak), so the unloading and the rebound are seen and the
-    residual tests have samples.
+    It must run on for MIN_CORRELATIONS residual correlation lengths after the pulse (|a|
+    smoothed over PULSE_SMOOTH_S above PULSE_LEVEL of its peak), so the unloading and the rebound
+    are seen and the residual tests have samples.
     """
     tg = problem.target
     t, a = tg.t_s[tg.mask], tg.accel_mps2[tg.mask]
     dt = t[1] - t[0]
-    w = max(1, int(round(0.005 / dt)))
-    smooth = np.convolve(np.abs(a), np.ones(w) / w, mode='same')
+    w = max(1, int(round(PULSE_SMOOTH_S / dt)))
+    box = np.ones(w)  # a moving mean over the samples there are (no zeros past the ends)
+    count = np.convolve(np.ones_like(a), box, mode='same')
+    smooth = np.abs(np.convolve(a, box, mode='same') / count)
     pulse_end = float(t[np.flatnonzero(smooth >= PULSE_LEVEL * smooth.max())[-1]])
     after = float(t[-1]) - pulse_end
     need = MIN_CORRELATIONS * before.correlation_s

@@ -21,19 +21,23 @@ def progressive_force(t_s, h_s, x, v, delta, ddelta, k, c, params, state, elemen
 
 
 def plateau_force(t_s, h_s, x, v, delta, ddelta, k, c, params, state, element_out, mass_out):
-    """Rails folding at a nearly constant force.
+    """Rails folding at a nearly constant force, beside an elastic structure.
 
-    An elastic-plastic spring with linear hardening. The spring force k·(delta - dp) of an element
-    is elastic up to the plateau force F (N, one value for every element, as for elements in
-    series); beyond it the element crushes with the tangent stiffness h·k (h = 0: a flat plateau),
-    its permanent set dp growing as dp = (1 - h)(delta - F/k); below it, it unloads and reloads
-    elastically with k. state = [dp (E), F/k (E), h (1)]; the law cancels part of k: stable without
-    a limit.
+    A folding part of stiffness (1 - h)·k in parallel with an elastic part h·k. The element is
+    elastic with k up to the plateau force F (N, one value for every element, as for elements in
+    series); beyond it the folding part crushes at a constant force and the element at the
+    tangent stiffness h·k (h = 0: a flat plateau), the folds' permanent set dp growing as
+    dp = delta - F/k. Unloading, the folding part springs back with (1 - h)·k until its force is
+    gone at delta = dp; a folded rail carries no tension, so below dp only the elastic part h·k
+    is left (the fold's force drops out and the elastic remainder gives back its energy). An
+    element that never folded (dp = 0) is the linear k in tension too, so the law with F out of
+    reach is the linear chain. state = [dp (E), F/k (E), h (1)]; the law cancels part of k:
+    stable without a limit.
     """
     e = delta.shape[1]
-    dp = np.maximum(state[:, :e], (1.0 - state[:, 2 * e:]) * (delta - state[:, e:2 * e]))
+    dp = np.maximum(state[:, :e], delta - state[:, e:2 * e])
     state[:, :e] = dp
-    element_out -= k * dp
+    element_out -= (1.0 - state[:, 2 * e:]) * k * np.minimum(np.maximum(delta, 0.0), dp)
 
 
 class ProgressiveStiffnessLaw:
@@ -121,10 +125,12 @@ class CrushForcePlateau(Effect):
     signal = 'loading'
 
     def probes(self, scales):
-        # the data's mean crush force m v0² / 2C is what a folding structure must carry
+        # the data's mean crush force m v0² / 2C is what a folding structure must carry: flat
+        # plateaus about it, and folds at half of it beside an elastic part of a third and of
+        # two thirds of k (the middle and the upper part of the hardening range)
         mean = scales.get('mean_force_N') or scales['max_spring_force_N']
-        return self.clip(np.array([[0.5 * mean, 0.0], [1.0 * mean, 0.0], [2.0 * mean, 0.0],
-                                   [0.5 * mean, 0.3]]))
+        return self.clip(np.array([[0.5 * mean, 0.0], [1.0 * mean, 0.0], [0.5 * mean, 0.3],
+                                   [0.5 * mean, 0.6]]))
 
     def law(self, ctx):
         return CrushForcePlateauLaw(ctx)

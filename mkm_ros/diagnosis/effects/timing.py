@@ -26,9 +26,12 @@ class TimeOffset(Effect):
     kind = 'transform'
 
     def probes(self, scales):
-        # offsets up to the time the measured pulse needs to reach 10 % of its peak, either way
+        # offsets up to the time the measured pulse needs to reach 10 % of its peak, either way;
+        # a late contact first (the starts from other chains take the first probe): a trigger
+        # that fires before contact is the usual error, contact before t = 0 would show as a
+        # pulse already under way in the pre-trigger record
         onset = float(np.clip(scales.get('onset_s') or 0.005, 0.001, 0.020))
-        return self.clip(np.array([[-0.5 * onset], [0.5 * onset], [onset]]))
+        return self.clip(np.array([[0.5 * onset], [onset], [-0.5 * onset]]))
 
     def transform(self, sim: SimResult, params: np.ndarray) -> SimResult:
         """Return the response delayed by tau = params[:, 0] (s).
