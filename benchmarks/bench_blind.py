@@ -7,6 +7,11 @@ one), per seed the score against issue 10's target (>= 90 % right, every null no
 outside-library case explained with a wrong name) and the time per case (generation and
 diagnosis). Measured on a shared machine, the times are noisy.
 
+Beside each verdict: the before's RMSE over the RMS of the noise the case added (t >= 0, from
+the generator's own record). An effect case at or below 1 is *invisible*: the best linear chain
+fits the data as closely as the truth itself does, so no verdict but none_needed is supported by
+the data; the summary also scores the cases that are not.
+
     PYTHONPATH=. .venv/bin/python benchmarks/bench_blind.py [--seeds 1 2 3] [--cases a b]
 """
 from __future__ import annotations
@@ -22,6 +27,8 @@ from contextlib import redirect_stderr, redirect_stdout
 from io import StringIO
 from pathlib import Path
 
+import numpy as np
+
 ROOT = Path(__file__).resolve().parent.parent
 sys.path[:0] = [str(ROOT), str(ROOT / 'test')]
 
@@ -35,7 +42,8 @@ def run_case(case, seed: int, folder: Path) -> dict:
     """Generate, diagnose and score one case; {right, said, gen_s, diag_s}."""
     csv, out = folder / f'{case.name}_{seed}.csv', folder / f'{case.name}_{seed}.json'
     t0 = time.perf_counter()
-    built = cases.generate(case, seed, csv)['built']
+    made = cases.generate(case, seed, csv)
+    built, rec = made['built'], made['record']
     t1 = time.perf_counter()
     with redirect_stdout(StringIO()), redirect_stderr(StringIO()), warnings.catch_warnings():
         warnings.simplefilter('ignore')
@@ -43,8 +51,12 @@ def run_case(case, seed: int, folder: Path) -> dict:
     t2 = time.perf_counter()
     result = json.loads(out.read_text()) if out.exists() else None
     right, said = score.judge(case, built.tolerances, result, code)
+    error = None if result is None else result['baseline']['error']
+    noise = float(np.sqrt(np.mean(rec['noise_mps2'][rec['t_s'] >= 0.0] ** 2)))
     return {'right': right, 'said': said, 'gen_s': t1 - t0, 'diag_s': t2 - t1,
-            'error': None if result is None else result['baseline']['error']}
+            'error': error, 'noise': noise,
+            'visible': case.kind in ('null', 'short', 'nofloor') or error is None
+            or error > noise}
 
 
 def summary(rows: dict, seeds, chosen) -> list[str]:
@@ -59,10 +71,13 @@ def summary(rows: dict, seeds, chosen) -> list[str]:
         out_ok = sum(got[c.name]['right'] for c in outside)
         met = (right >= TARGET_RIGHT * len(chosen) and nulls_ok == len(nulls)
                and out_ok == len(outside))
+        seen = [c for c in chosen if got[c.name]['visible']]
+        seen_ok = sum(got[c.name]['right'] for c in seen)
         lines.append(f'seed {seed}: {right}/{len(chosen)} right ({100 * right / len(chosen):.0f} '
                      f'%, target >= {100 * TARGET_RIGHT:.0f} %); nulls none_needed {nulls_ok}/'
                      f'{len(nulls)}; outside cases honest {out_ok}/{len(outside)}: target '
-                     f'{"met" if met else "NOT met"}')
+                     f'{"met" if met else "NOT met"}; of the cases whose effect the data show '
+                     f'{seen_ok}/{len(seen)} right ({len(chosen) - len(seen)} invisible)')
     return lines
 
 
@@ -80,8 +95,11 @@ def main() -> int:
         for seed in args.seeds:
             for case in chosen:
                 rows[case.name, seed] = r = run_case(case, seed, folder)
+                ratio = ('' if r['error'] is None
+                         else f'; before/noise {r["error"] / r["noise"]:.2f}')
                 print(f'seed {seed} {case.name:<22} {"ok " if r["right"] else "BAD"} '
-                      f'{r["said"]} ({r["gen_s"]:.1f} + {r["diag_s"]:.1f} s)', flush=True)
+                      f'{r["said"]} ({r["gen_s"]:.1f} + {r["diag_s"]:.1f} s{ratio}'
+                      f'{"" if r["visible"] else ", invisible"})', flush=True)
     width = max(len(c.name) for c in chosen)
     print()
     print(f'{"case":<{width}} | ' + ' | '.join(f'seed {s}' for s in args.seeds) + ' | s/case')
