@@ -26,6 +26,7 @@ import numpy as np
 
 ROOT = Path(__file__).resolve().parents[1]
 CONFIG = ROOT / 'config' / 'barrier_nhtsa.yaml'
+SERVICE_WAIT_S = 150.0  # how long the subscriber waits for the simulator's /simulator/run
 
 
 def subscribe(out: str, timeout_s: float, priority: int) -> None:
@@ -54,9 +55,10 @@ def subscribe(out: str, timeout_s: float, priority: int) -> None:
     node.create_subscription(String, '/simulator/run_event',
                              lambda m: events.append(json.loads(m.data)), api.EVENT_QOS)
     run = node.create_client(Trigger, '/simulator/run')
+    # the simulator may compile its kernels first (numba, after a source change: ~60 s)
+    if not run.wait_for_service(timeout_sec=SERVICE_WAIT_S):
+        raise SystemExit(f'subscriber: /simulator/run not available after {SERVICE_WAIT_S:.0f} s')
     end = time.monotonic() + timeout_s
-    if not run.wait_for_service(timeout_sec=30):
-        raise SystemExit('subscriber: /simulator/run not available')
     while node.count_publishers('/simulator/mass_states') == 0 and time.monotonic() < end:
         ex.spin_once(timeout_sec=0.05)
     time.sleep(0.5)  # let the publisher match this subscription too
@@ -145,7 +147,7 @@ def main() -> int:
                     sub = start([sys.executable, __file__, '--duration', str(args.duration),
                                  '--priority', str(args.priority), '--subscribe', str(out)],
                                 env, slog)
-                    code = sub.wait(args.duration * 3 + 90)
+                    code = sub.wait(args.duration * 3 + 90 + SERVICE_WAIT_S)
                 if code != 0 or not out.exists():
                     print(f'subscriber failed ({code}); see {tmp}/sub{i}.log', file=sys.stderr)
                     return 1

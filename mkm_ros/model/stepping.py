@@ -162,13 +162,14 @@ def _result(run: Run, z_out, f_out, u_out, c_out, alive) -> SimResult:
     x = z_out[..., :n].copy()
     v = z_out[..., n:].copy()
     acc = np.moveaxis(u_out, 0, 1).copy()  # from the forces, so the laws are included exactly
-    acc[..., :-1] -= f_out
-    acc[..., 1:] += f_out
-    acc[..., -1] += run.scenario.front_force(run.scenario.t_s)[None, :]
-    acc /= run.m
-    if run.barrier:
-        acc[..., -1] = np.where(c_out, 0.0, acc[..., -1])
-    with np.errstate(invalid='ignore'):
+    # a set that went unstable holds inf / nan forces: it is marked dead below, not a warning
+    with np.errstate(invalid='ignore', over='ignore'):
+        acc[..., :-1] -= f_out
+        acc[..., 1:] += f_out
+        acc[..., -1] += run.scenario.front_force(run.scenario.t_s)[None, :]
+        acc /= run.m
+        if run.barrier:
+            acc[..., -1] = np.where(c_out, 0.0, acc[..., -1])
         alive = alive & (np.isfinite(x).all(axis=(1, 2)) & np.isfinite(acc).all(axis=(1, 2))
                          & (np.abs(x).max(axis=(1, 2)) < BLOWUP_M))
     for arr in (x, v, acc):

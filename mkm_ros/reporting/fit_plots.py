@@ -5,8 +5,14 @@ Figures are ``matplotlib.figure.Figure`` objects (no pyplot), staged through
 """
 from __future__ import annotations
 
+from typing import TYPE_CHECKING
+
 import numpy as np
-from matplotlib.figure import Figure
+
+from mkm_ros.reporting.plots import figure
+
+if TYPE_CHECKING:
+    from matplotlib.figure import Figure
 
 SHOWN_DECADES = 6.0  # wider intervals are drawn clipped (and labelled) at this width
 
@@ -18,7 +24,7 @@ def force_crush_figure(measured: tuple, model: tuple, title: str = '') -> Figure
     (crush m (T,), force N (T,), label); force in SAE X of the car (negative while pushing it
     back), drawn as compression (kN).
     """
-    fig = Figure(figsize=(10, 4.2))
+    fig = figure(figsize=(10, 4.2))
     axes = fig.subplots(1, 2, sharex=True, sharey=True)
     curves = [measured, model]
     for i, ax in enumerate(axes):
@@ -44,7 +50,7 @@ def identifiability_figure(cases: dict) -> Figure:
     """
     labels = list(cases)
     names = [p.name for p in cases[labels[0]].parameters]
-    fig = Figure(figsize=(8, 0.17 * len(names) * len(labels) + 2.2))
+    fig = figure(figsize=(8, 0.17 * len(names) * len(labels) + 2.2))
     ax = fig.subplots()
     height = 0.8 / len(labels)
     y = np.arange(len(names))

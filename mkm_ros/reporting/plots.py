@@ -7,15 +7,23 @@ stage them with the command's other files, or none to write each at once (still 
 from __future__ import annotations
 
 from pathlib import Path
-from typing import Sequence
+from typing import TYPE_CHECKING, Sequence
 
 import numpy as np
-from matplotlib.figure import Figure
 
 from mkm_ros.reporting.output import Outputs
 from mkm_ros.units import G0
 
+if TYPE_CHECKING:
+    from matplotlib.figure import Figure
+
 Curve = tuple[str, np.ndarray, np.ndarray, np.ndarray]  # label, t [s], accel [m/s²], crush [m]
+
+
+def figure(**kw) -> Figure:
+    """Return a matplotlib Figure (no pyplot); matplotlib is imported at the first plot only."""
+    from matplotlib.figure import Figure
+    return Figure(**kw)
 
 
 def response_figures(t_data, accel_data, deform_data, curves: Sequence[Curve],
@@ -25,7 +33,7 @@ def response_figures(t_data, accel_data, deform_data, curves: Sequence[Curve],
     Returns {'acceleration': body acceleration [g] (SAE X), 'deformation': crush [m]}.
     """
     figs = {}
-    fig = Figure(figsize=(8, 4.5))
+    fig = figure(figsize=(8, 4.5))
     ax = fig.subplots()
     ax.plot(np.asarray(t_data) * 1e3, np.asarray(accel_data) / G0, 'k-', lw=1.2, label='ACD')
     for label, t, a, _ in curves:
@@ -36,7 +44,7 @@ def response_figures(t_data, accel_data, deform_data, curves: Sequence[Curve],
     ax.legend()
     fig.tight_layout()
     figs['acceleration'] = fig
-    fig = Figure(figsize=(8, 4.5))
+    fig = figure(figsize=(8, 4.5))
     ax = fig.subplots()
     if deform_data is not None:
         ax.plot(np.asarray(t_data) * 1e3, deform_data, 'k-', lw=1.2, label='ACD')
@@ -53,7 +61,7 @@ def response_figures(t_data, accel_data, deform_data, curves: Sequence[Curve],
 
 def convergence_figure(histories: dict[str, np.ndarray], band: dict | None = None) -> Figure:
     """Best error [m/s²] against iteration; band: {label: (lo, hi)} arrays shaded between."""
-    fig = Figure(figsize=(7, 4))
+    fig = figure(figsize=(7, 4))
     ax = fig.subplots()
     for label, h in histories.items():
         ax.plot(np.arange(len(h)), h, lw=1.2, label=label)

@@ -7,7 +7,6 @@ import functools
 from typing import NamedTuple
 
 import numpy as np
-from scipy.signal import lfilter, lfilter_zi
 
 from mkm_ros.errors import InputError
 
@@ -78,6 +77,7 @@ def _filter_constants(dt_s: float, cfc: int) -> tuple[np.ndarray, np.ndarray, np
     Cached: a fit filters the same grid thousands of times.
     """
     b, a = j211_coefficients(dt_s, cfc)
+    from scipy.signal import lfilter_zi  # imported when first filtering: 1.5 s of start-up
     return b, a, lfilter_zi(b, a)
 
 
@@ -88,6 +88,7 @@ def _two_pole(b, a, zi, rows: np.ndarray) -> np.ndarray:
     response gets the same bits alone or inside any batch.
     """
     # steady state for a constant input equal to the first sample: no start-up step
+    from scipy.signal import lfilter
     return lfilter(b, a, rows, axis=1, zi=zi[None, :] * rows[:, :1])[0]
 
 
