@@ -32,29 +32,65 @@ import numpy as np
 ROOT = Path(__file__).resolve().parent.parent
 sys.path[:0] = [str(ROOT), str(ROOT / 'test')]
 
-from blind import cases, score  # noqa: E402
+from blind import acquire, cases, score  # noqa: E402
 from mkm_ros.cli.main import main as mkm  # noqa: E402
 
 TARGET_RIGHT = 0.90
 
 
-def run_case(case, seed: int, folder: Path) -> dict:
-    """Generate, diagnose and score one case; {right, said, gen_s, diag_s}."""
+PERTURBATIONS = (('v0 +0.1 %', 'impact_speed_mps', 1.001, []),
+                 ('mass -0.1 %', 'test_mass_kg', 0.999, []),
+                 ('PSO seed 2', None, 1.0, ['--set', 'pso.seed=2']))
+
+
+def diagnose(csv: Path, out: Path, extra=()) -> tuple[dict | None, int]:
+    """``mkm diagnose`` in-process, quiet: (its JSON or None, exit code)."""
+    with redirect_stdout(StringIO()), redirect_stderr(StringIO()), warnings.catch_warnings():
+        warnings.simplefilter('ignore')
+        code = mkm(['diagnose', '--acd', str(csv), '--json', str(out), '--quiet', *extra])
+    return (json.loads(out.read_text()) if out.exists() else None), code
+
+
+def verdict(result: dict | None) -> str:
+    """Status and identified effects of a diagnosis JSON, as one string."""
+    if result is None:
+        return 'no JSON'
+    return ' '.join([result['status']] + list(result.get('identified_effects') or []))
+
+
+def perturbed(case, seed: int, csv: Path, folder: Path, said: str) -> list[str]:
+    """Re-diagnose with v0, the mass or the PSO seed changed; the variants whose verdict differs.
+
+    Issue 10: perturbing v0 or the mass by 0.1 % or changing the seed must not change the
+    identified effect. The metadata line of the CSV is rewritten for v0 and the mass.
+    """
+    flips = []
+    for label, key, factor, extra in PERTURBATIONS:
+        path = csv
+        if key is not None:
+            path = folder / f'{case.name}_{seed}_{key}.csv'
+            acquire.with_metadata(csv, path, key, factor)
+        got = verdict(diagnose(path, folder / f'{case.name}_{seed}_p.json', extra)[0])
+        if got != said:
+            flips.append(f'{label}: {got}')
+    return flips
+
+
+def run_case(case, seed: int, folder: Path, perturb: bool = False) -> dict:
+    """Generate, diagnose and score one case; {right, said, gen_s, diag_s, ...}."""
     csv, out = folder / f'{case.name}_{seed}.csv', folder / f'{case.name}_{seed}.json'
     t0 = time.perf_counter()
     made = cases.generate(case, seed, csv)
     built, rec = made['built'], made['record']
     t1 = time.perf_counter()
-    with redirect_stdout(StringIO()), redirect_stderr(StringIO()), warnings.catch_warnings():
-        warnings.simplefilter('ignore')
-        code = mkm(['diagnose', '--acd', str(csv), '--json', str(out), '--quiet'])
+    result, code = diagnose(csv, out)
     t2 = time.perf_counter()
-    result = json.loads(out.read_text()) if out.exists() else None
     right, said = score.judge(case, built.tolerances, result, code)
+    flips = perturbed(case, seed, csv, folder, verdict(result)) if perturb else None
     error = None if result is None else result['baseline']['error']
     noise = float(np.sqrt(np.mean(rec['noise_mps2'][rec['t_s'] >= 0.0] ** 2)))
     return {'right': right, 'said': said, 'gen_s': t1 - t0, 'diag_s': t2 - t1,
-            'error': error, 'noise': noise,
+            'error': error, 'noise': noise, 'flips': flips,
             'visible': case.kind in ('null', 'short', 'nofloor') or error is None
             or error > noise}
 
@@ -86,6 +122,9 @@ def main() -> int:
     ap.add_argument('--seeds', type=int, nargs='+', default=[1, 2, 3])
     ap.add_argument('--cases', nargs='+', help='case names (default: all)')
     ap.add_argument('--keep', metavar='DIR', help='keep the CSVs and JSONs in DIR')
+    ap.add_argument('--perturb', action='store_true',
+                    help='also diagnose each case with v0 +0.1 %%, the mass -0.1 %% and PSO '
+                         'seed 2 and report every verdict that changes (4x the time)')
     args = ap.parse_args()
     chosen = [c for c in cases.CASES if not args.cases or c.name in args.cases]
     rows = {}
@@ -94,12 +133,14 @@ def main() -> int:
         folder.mkdir(parents=True, exist_ok=True)
         for seed in args.seeds:
             for case in chosen:
-                rows[case.name, seed] = r = run_case(case, seed, folder)
+                rows[case.name, seed] = r = run_case(case, seed, folder, args.perturb)
                 ratio = ('' if r['error'] is None
                          else f'; before/noise {r["error"] / r["noise"]:.2f}')
                 print(f'seed {seed} {case.name:<22} {"ok " if r["right"] else "BAD"} '
                       f'{r["said"]} ({r["gen_s"]:.1f} + {r["diag_s"]:.1f} s{ratio}'
                       f'{"" if r["visible"] else ", invisible"})', flush=True)
+                if r['flips']:
+                    print(f'    verdict changes with {"; ".join(r["flips"])}', flush=True)
     width = max(len(c.name) for c in chosen)
     print()
     print(f'{"case":<{width}} | ' + ' | '.join(f'seed {s}' for s in args.seeds) + ' | s/case')
@@ -112,6 +153,11 @@ def main() -> int:
     print()
     for line in summary(rows, args.seeds, chosen):
         print(line)
+    if args.perturb:
+        flipped = [f'{name} (seed {seed})' for (name, seed), r in rows.items() if r['flips']]
+        print(f'perturbations (v0 +0.1 %, mass -0.1 %, PSO seed 2): the verdict of '
+              f'{len(rows) - len(flipped)}/{len(rows)} runs stays; changes: '
+              + (', '.join(flipped) or 'none'))
     total = [r['gen_s'] + r['diag_s'] for r in rows.values()]
     print(f'time per case: median {statistics.median(total):.1f} s, max {max(total):.1f} s '
           f'(generation median {statistics.median(r["gen_s"] for r in rows.values()):.1f} s)')

@@ -12,7 +12,7 @@ import os
 
 import pytest
 
-from blind import cases, score
+from blind import acquire, cases, score
 from mkm_ros.cli.main import main
 
 CI_SEED = 1
@@ -60,3 +60,51 @@ def test_blind_case_gets_its_verdict(case, tmp_path, capsys):
         base, ext = result['baseline'], result['extended']
         assert base['error'] <= base['pso_error'] + 1e-9  # the "before" is the best linear
         assert ext['error'] <= base['error'] + 1e-9  # an extended model nests the chain
+
+
+# issue 10: the verdict must not change with v0 +0.1 %, the mass -0.1 % or another PSO seed.
+# Checked on one case of each kind the method gets right at the CI seed (all 19 cost 4x the
+# suite's blind time: benchmarks/bench_blind.py --perturb runs them); measured at seed 1 where a
+# perturbation changes it (bench_blind --perturb: 14 of 19 stay)
+PERTURBED = ('null_6m_14ms_g', 'plastic_9m_g', 'trigger_early_5m', 'engine_wall_7m',
+             'power_law_4m', 'floor_pan_mode_6m')
+FRAGILE_AT_CI_SEED = {
+    'power_law_4m': 'unexplained with v0 +0.1 %, the mass -0.1 % and PSO seed 2: from another '
+                    'linear reference the progressive fit ends switched off',
+    'floor_pan_mode_6m': 'explained detaching_mass with PSO seed 2',
+}
+
+
+def _perturbed_params():
+    for name in PERTURBED:
+        marks = ()
+        if SEED == CI_SEED and name in FRAGILE_AT_CI_SEED:
+            marks = (pytest.mark.xfail(strict=True, reason=FRAGILE_AT_CI_SEED[name]),)
+        yield pytest.param(name, id=name, marks=marks)
+
+
+def _verdict(csv, out, extra=()):
+    main(['diagnose', '--acd', str(csv), '--json', str(out), '--quiet', *extra])
+    got = json.loads(out.read_text())
+    return [got['status']] + list(got.get('identified_effects') or [])
+
+
+@pytest.mark.filterwarnings('ignore')
+@pytest.mark.parametrize('name', list(_perturbed_params()))
+def test_blind_verdict_survives_small_perturbations(name, tmp_path, capsys):
+    case = next(c for c in cases.CASES if c.name == name)
+    csv = tmp_path / 'case.csv'
+    cases.generate(case, SEED, csv)
+    base = _verdict(csv, tmp_path / 'base.json')
+    changed = {}
+    for label, key, factor in (('v0 +0.1 %', 'impact_speed_mps', 1.001),
+                               ('mass -0.1 %', 'test_mass_kg', 0.999)):
+        acquire.with_metadata(csv, tmp_path / f'{key}.csv', key, factor)
+        got = _verdict(tmp_path / f'{key}.csv', tmp_path / f'{key}.json')
+        if got != base:
+            changed[label] = got
+    got = _verdict(csv, tmp_path / 'seed.json', ['--set', 'pso.seed=2'])
+    if got != base:
+        changed['PSO seed 2'] = got
+    capsys.readouterr()
+    assert not changed, f'{name} at seed {SEED}: {base} changes: {changed}'

@@ -123,3 +123,17 @@ def write_csv(path, rec: dict, acq: Acquisition, v0: float, mass_kg: float,
         lines.append(','.join(f.format(v) for f, v in zip(fmt, row)))
     with open(path, 'w', encoding='utf-8') as f:
         f.write('\n'.join(lines) + '\n')
+
+
+def with_metadata(src, dst, key: str, factor: float) -> None:
+    """Copy the ACD CSV ``src`` to ``dst`` with its ``# key: value`` metadata times ``factor``.
+
+    A user's small error in the stated impact speed or test mass (the stability checks).
+    """
+    with open(src, encoding='utf-8') as f:
+        lines = f.read().splitlines()
+    for i, line in enumerate(lines):
+        if line.startswith(f'# {key}:'):
+            lines[i] = f'# {key}: {float(line.split(":", 1)[1]) * factor:.6f}'
+    with open(dst, 'w', encoding='utf-8') as f:
+        f.write('\n'.join(lines) + '\n')
