@@ -8,9 +8,11 @@ outside-library case explained with a wrong name) and the time per case (generat
 diagnosis). Measured on a shared machine, the times are noisy.
 
 Beside each verdict: the before's RMSE over the RMS of the noise the case added (t >= 0, from
-the generator's own record). An effect case at or below 1 is *invisible*: the best linear chain
-fits the data as closely as the truth itself does, so no verdict but none_needed is supported by
-the data; the summary also scores the cases that are not.
+the generator's own record). A library case at or below 1 is marked *absorbed*: the linear chain
+fits the data as closely as the truth itself does, so the chain family's freedom has taken the
+effect in; a diagnostic, not a proof that no method could see it (the nulls' own ratios, 0.8-0.95,
+show the chain fitting part of the noise). The summary adds the score of the other runs beside
+the strict one, which stays the headline.
 
     PYTHONPATH=. .venv/bin/python benchmarks/bench_blind.py [--seeds 1 2 3] [--cases a b]
 """
@@ -45,6 +47,7 @@ PERTURBATIONS = (('v0 +0.1 %', 'impact_speed_mps', 1.001, []),
 
 def diagnose(csv: Path, out: Path, extra=()) -> tuple[dict | None, int]:
     """``mkm diagnose`` in-process, quiet: (its JSON or None, exit code)."""
+    out.unlink(missing_ok=True)  # never read a JSON an earlier run left
     with redirect_stdout(StringIO()), redirect_stderr(StringIO()), warnings.catch_warnings():
         warnings.simplefilter('ignore')
         code = mkm(['diagnose', '--acd', str(csv), '--json', str(out), '--quiet', *extra])
@@ -70,7 +73,8 @@ def perturbed(case, seed: int, csv: Path, folder: Path, said: str) -> list[str]:
         if key is not None:
             path = folder / f'{case.name}_{seed}_{key}.csv'
             acquire.with_metadata(csv, path, key, factor)
-        got = verdict(diagnose(path, folder / f'{case.name}_{seed}_p.json', extra)[0])
+        tag = key or 'pso_seed'
+        got = verdict(diagnose(path, folder / f'{case.name}_{seed}_{tag}.json', extra)[0])
         if got != said:
             flips.append(f'{label}: {got}')
     return flips
@@ -91,8 +95,7 @@ def run_case(case, seed: int, folder: Path, perturb: bool = False) -> dict:
     noise = float(np.sqrt(np.mean(rec['noise_mps2'][rec['t_s'] >= 0.0] ** 2)))
     return {'right': right, 'said': said, 'gen_s': t1 - t0, 'diag_s': t2 - t1,
             'error': error, 'noise': noise, 'flips': flips,
-            'visible': case.kind in ('null', 'short', 'nofloor') or error is None
-            or error > noise}
+            'visible': case.kind != 'library' or error is None or error > noise}
 
 
 def summary(rows: dict, seeds, chosen) -> list[str]:
@@ -112,8 +115,8 @@ def summary(rows: dict, seeds, chosen) -> list[str]:
         lines.append(f'seed {seed}: {right}/{len(chosen)} right ({100 * right / len(chosen):.0f} '
                      f'%, target >= {100 * TARGET_RIGHT:.0f} %); nulls none_needed {nulls_ok}/'
                      f'{len(nulls)}; outside cases honest {out_ok}/{len(outside)}: target '
-                     f'{"met" if met else "NOT met"}; of the cases whose effect the data show '
-                     f'{seen_ok}/{len(seen)} right ({len(chosen) - len(seen)} invisible)')
+                     f'{"met" if met else "NOT met"}; without the library runs the chain absorbs '
+                     f'{seen_ok}/{len(seen)} right ({len(chosen) - len(seen)} absorbed)')
     return lines
 
 
@@ -138,7 +141,7 @@ def main() -> int:
                          else f'; before/noise {r["error"] / r["noise"]:.2f}')
                 print(f'seed {seed} {case.name:<22} {"ok " if r["right"] else "BAD"} '
                       f'{r["said"]} ({r["gen_s"]:.1f} + {r["diag_s"]:.1f} s{ratio}'
-                      f'{"" if r["visible"] else ", invisible"})', flush=True)
+                      f'{"" if r["visible"] else ", absorbed"})', flush=True)
                 if r['flips']:
                     print(f'    verdict changes with {"; ".join(r["flips"])}', flush=True)
     width = max(len(c.name) for c in chosen)

@@ -32,7 +32,8 @@ def _params():
     for case in cases.CASES:
         marks = ()
         if SEED == CI_SEED and case.name in WRONG_AT_CI_SEED:
-            marks = (pytest.mark.xfail(strict=True, reason=WRONG_AT_CI_SEED[case.name]),)
+            marks = (pytest.mark.xfail(strict=True, raises=AssertionError,
+                                       reason=WRONG_AT_CI_SEED[case.name]),)
         yield pytest.param(case, id=case.name, marks=marks)
 
 
@@ -63,9 +64,9 @@ def test_blind_case_gets_its_verdict(case, tmp_path, capsys):
 
 
 # issue 10: the verdict must not change with v0 +0.1 %, the mass -0.1 % or another PSO seed.
-# Checked on one case of each kind the method gets right at the CI seed (all 19 cost 4x the
-# suite's blind time: benchmarks/bench_blind.py --perturb runs them); measured at seed 1 where a
-# perturbation changes it (bench_blind --perturb: 14 of 19 stay)
+# Checked on six cases the method gets right at the CI seed: a null, three library effects, two
+# outside cases (all 19 cost 4x the suite's blind time: benchmarks/bench_blind.py --perturb runs
+# them); marked where a perturbation changes it at seed 1 (bench_blind --perturb: 14 of 19 stay)
 PERTURBED = ('null_6m_14ms_g', 'plastic_9m_g', 'trigger_early_5m', 'engine_wall_7m',
              'power_law_4m', 'floor_pan_mode_6m')
 FRAGILE_AT_CI_SEED = {
@@ -79,7 +80,8 @@ def _perturbed_params():
     for name in PERTURBED:
         marks = ()
         if SEED == CI_SEED and name in FRAGILE_AT_CI_SEED:
-            marks = (pytest.mark.xfail(strict=True, reason=FRAGILE_AT_CI_SEED[name]),)
+            marks = (pytest.mark.xfail(strict=True, raises=AssertionError,
+                                       reason=FRAGILE_AT_CI_SEED[name]),)
         yield pytest.param(name, id=name, marks=marks)
 
 

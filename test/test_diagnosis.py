@@ -133,8 +133,8 @@ def test_plastic_law_loads_along_k_unloads_along_ku_and_never_pulls():
 
 def test_plateau_law_folds_at_f_unloads_along_k_and_keeps_only_the_elastic_part():
     # k = 1e6 N/m, F = 5e4 N, h = 0.25: elastic to 5 cm, then 2.5e5 N/m over the plateau; back
-    # from 10 cm along k to the set dp = 5 cm, below it only h k (a folded rail does not pull);
-    # in tension before any fold it is the linear k (the law with F out of reach nests the chain)
+    # from 10 cm along k to the set dp = 5 cm, below it only h k (a folded rail does not pull),
+    # in tension too down to -dp; before any fold it is the linear k (F out of reach: the chain)
     law = CrushForcePlateauLaw(ctx_of(single_kelvin(1000.0), 1e-6))
     k, c, p = np.array([[1.0e6]]), np.array([[0.0]]), np.array([[5.0e4, 0.25]])
 
@@ -146,11 +146,13 @@ def test_plateau_law_folds_at_f_unloads_along_k_and_keeps_only_the_elastic_part(
                       np.zeros((1, 1)), k, c, p, state, el, ms)
             out.append(float(k[0, 0] * d + el[0, 0]))
         return np.array(out)
-    up, down = np.linspace(0.0, 0.1, 21), np.linspace(0.1, 0.0, 21)
+    up, down = np.linspace(0.0, 0.1, 21), np.linspace(0.1, -0.07, 35)
     force = walk(np.concatenate([up, down]))
     assert np.allclose(force[:21], np.where(up <= 0.05, 1.0e6 * up, 5.0e4 + 2.5e5 * (up - 0.05)))
     peak = 5.0e4 + 2.5e5 * 0.05
-    want = np.where(down >= 0.05, peak - 1.0e6 * (0.1 - down), 2.5e5 * down)
+    # stretched by more than the set dp, the folds are pulled straight: the whole k again
+    want = np.where(down >= 0.05, peak - 1.0e6 * (0.1 - down),
+                    np.where(down >= -0.05, 2.5e5 * down, 1.0e6 * down + 0.75e6 * 0.05))
     assert np.allclose(force[21:], want)
     tension = np.linspace(0.0, -0.05, 6)
     assert np.allclose(walk(tension), 1.0e6 * tension)
@@ -172,27 +174,40 @@ def test_compiled_laws_match_their_numpy_reference():
     from mkm_ros.model import jit
     if not jit.compiled():
         pytest.skip('numba not installed')
+    # every probe of every law over 12 substeps of a random crush history, scaled so that each
+    # law's nonlinear branch acts (the plateau folds, the load path closes, the mounts break);
+    # the laws with a power (progressive stiffness, rate dependence) differ from NumPy's by up
+    # to an ulp (1.3e-16 relative measured), the others are bit for bit the same
     rng = np.random.default_rng(4)
     problem = bundled_problem()
+    idle = []
     for e in diagnosis.library():
         if e.kind != 'law':
             continue
         law = e.law(diagnosis.ExtendedModel(problem, (e,), 4).context)
-        params = np.repeat(e.probes({'max_compression_m': 0.1, 'max_spring_force_N': 2e5,
-                                     'restitution': 0.2, 'crush_m': 0.6, 'mean_force_N': 3e5,
-                                     'body_mass_kg': 1000.0, 'peak_accel_mps2': 300.0})[:1],
-                           5, axis=0)
-        k, c = 1e5 + 1e6 * rng.random((5, 6)), 1e3 + 1e4 * rng.random((5, 6))
-        x, v = 0.1 * rng.random((5, 7)), rng.standard_normal((5, 7))
-        delta, ddelta = x[:, :-1] - x[:, 1:], v[:, :-1] - v[:, 1:]
-        outs = []
-        for fn in (law.force, law.kernel):
-            state = law.init_state(k, c, params)
-            el, ms = np.zeros_like(delta), np.zeros_like(x)
-            fn(0.0, 2.5e-4, x, v, delta, ddelta, k, c, params, state, el, ms)
-            outs.append((el, ms, state))
-        for a, b in zip(*outs):
-            assert np.array_equal(a, b), e.name
+        params = e.probes({'max_compression_m': 0.05, 'max_spring_force_N': 2e4,
+                           'restitution': 0.2, 'crush_m': 0.2, 'mean_force_N': 3e4,
+                           'body_mass_kg': 1000.0, 'peak_accel_mps2': 300.0})
+        p = params.shape[0]
+        k, c = 1e5 + 1e6 * rng.random((p, 6)), 1e3 + 1e4 * rng.random((p, 6))
+        states = [law.init_state(k, c, params) for _ in range(2)]
+        x = 0.1 * rng.random((p, 7))
+        active = False
+        for step in range(12):
+            x = x + 0.03 * rng.standard_normal((p, 7))
+            v = rng.standard_normal((p, 7))
+            delta, ddelta = x[:, :-1] - x[:, 1:], v[:, :-1] - v[:, 1:]
+            outs = []
+            for fn, state in zip((law.force, law.kernel), states):
+                el, ms = np.zeros_like(delta), np.zeros_like(x)
+                fn(step * 2.5e-4, 2.5e-4, x, v, delta, ddelta, k, c, params, state, el, ms)
+                outs.append((el, ms, state))
+            for a, b in zip(*outs):  # the same operations; numba's pow may differ by an ulp
+                assert np.allclose(a, b, rtol=1e-12, atol=1e-12 * np.abs(a).max()), e.name
+            active = active or bool(np.any(outs[0][0]) or np.any(outs[0][1]))
+        if not active:
+            idle.append(e.name)
+    assert not idle, f'laws that never acted on the test inputs: {idle}'
 
 
 def test_detaching_mass_makes_the_body_lighter_after_its_mounts_break():

@@ -277,7 +277,7 @@ def too_short(problem, before) -> str | None:
     tg = problem.target
     t, a = tg.t_s[tg.mask], tg.accel_mps2[tg.mask]
     dt = t[1] - t[0]
-    w = max(1, int(round(PULSE_SMOOTH_S / dt)))
+    w = min(max(1, int(round(PULSE_SMOOTH_S / dt))), t.size)
     box = np.ones(w)  # a moving mean over the samples there are (no zeros past the ends)
     count = np.convolve(np.ones_like(a), box, mode='same')
     smooth = np.abs(np.convolve(a, box, mode='same') / count)

@@ -132,8 +132,10 @@ def with_metadata(src, dst, key: str, factor: float) -> None:
     """
     with open(src, encoding='utf-8') as f:
         lines = f.read().splitlines()
-    for i, line in enumerate(lines):
-        if line.startswith(f'# {key}:'):
-            lines[i] = f'# {key}: {float(line.split(":", 1)[1]) * factor:.6f}'
+    hits = [i for i, line in enumerate(lines) if line.startswith(f'# {key}:')]
+    if not hits:
+        raise ValueError(f'{src}: no "# {key}:" metadata line to change')
+    for i in hits:
+        lines[i] = f'# {key}: {float(lines[i].split(":", 1)[1]) * factor:.6f}'
     with open(dst, 'w', encoding='utf-8') as f:
         f.write('\n'.join(lines) + '\n')

@@ -29,15 +29,16 @@ def plateau_force(t_s, h_s, x, v, delta, ddelta, k, c, params, state, element_ou
     tangent stiffness h·k (h = 0: a flat plateau), the folds' permanent set dp growing as
     dp = delta - F/k. Unloading, the folding part springs back with (1 - h)·k until its force is
     gone at delta = dp; a folded rail carries no tension, so below dp only the elastic part h·k
-    is left (the fold's force drops out and the elastic remainder gives back its energy). An
-    element that never folded (dp = 0) is the linear k in tension too, so the law with F out of
-    reach is the linear chain. state = [dp (E), F/k (E), h (1)]; the law cancels part of k:
-    stable without a limit.
+    is left (the fold's force drops out and the elastic remainder gives back its energy), also
+    stretched beyond its length by up to dp (further, the folds are pulled straight and the
+    whole k returns). An element that never folded (dp = 0) is the linear k in tension too, so
+    the law with F out of reach is the linear chain, and the force is continuous in F. state =
+    [dp (E), F/k (E), h (1)]; the law cancels part of k: stable without a limit.
     """
     e = delta.shape[1]
     dp = np.maximum(state[:, :e], delta - state[:, e:2 * e])
     state[:, :e] = dp
-    element_out -= (1.0 - state[:, 2 * e:]) * k * np.minimum(np.maximum(delta, 0.0), dp)
+    element_out -= (1.0 - state[:, 2 * e:]) * k * np.minimum(np.maximum(delta, -dp), dp)
 
 
 class ProgressiveStiffnessLaw:
@@ -106,15 +107,15 @@ class ProgressiveStiffness(Effect):
 class CrushForcePlateau(Effect):
     """A crush-force plateau: elements fold at a nearly constant force.
 
-    Elastic-plastic elements with linear hardening (bilinear, the standard 1-D plasticity
-    law): axial folding of thin-walled rails at a nearly constant mean crush force (Huang 2002
-    ch. 4; Pawlus et al. 2010); a flat plateau at h = 0, a folding force plus a stiffness above
-    it at h > 0.
+    A folding part in parallel with an elastic part (``plateau_force``): axial folding of
+    thin-walled rails at a nearly constant mean crush force (Huang 2002 ch. 4; Pawlus et al.
+    2010) beside the structure that stays elastic; a flat plateau at h = 0, a folding force plus
+    a stiffness above it at h > 0; a folded rail carries no tension.
     """
 
     name = 'crush_force_plateau'
     meaning = ('crush force plateau: structure folding at a roughly constant force while an '
-               'element is being crushed (elastic-perfectly-plastic elements)')
+               'element is being crushed, beside an elastic share h of its stiffness')
     reference = 'Huang 2002 ch. 4; Pawlus, Karimi, Robbersmyr 2010'
     # bounds: 10 kN (a light bracket folds) to 10 MN (ten times any car's barrier force peak);
     # hardening 0 (a flat plateau) to 0.9 (nearly elastic)
