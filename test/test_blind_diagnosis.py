@@ -19,7 +19,7 @@ CI_SEED = 1
 SEED = int(os.environ.get('MKM_BLIND_SEED', CI_SEED))
 # measured at seed 1 (benchmarks/bench_blind.py): what the method says where it is wrong
 WRONG_AT_CI_SEED = {
-    'plateau_5m': 'unexplained: crush_force_plateau gains 13 % but its BIC (-9.8) misses -10',
+    'plateau_5m': 'explained crush_force_plateau+rate_dependent_damping: a pair for one effect',
     'closing_gap_6m': 'none_needed: the chain absorbs the closing gap to the floor',
     'strain_rate_5m': 'partially_explained time_offset instead of rate_dependent_damping',
     'power_damper_6m': 'none_needed: the chain absorbs the power-law damper to the floor',
