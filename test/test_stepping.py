@@ -135,6 +135,22 @@ def test_one_set_alone_equals_it_inside_a_batch_with_laws():
     assert np.array_equal(alone.a[0], batch.a[2])
 
 
+def test_threaded_chunks_give_the_bits_of_one_serial_run(monkeypatch):
+    if not jit.compiled():
+        pytest.skip('numba not in use')
+    chain, red, k, c, r, sc = _case(rows=29)  # 4 groups of 8 rows, the last padded
+    # law blocks that straddle the chunks' boundaries (rows 16 and 24 with 3 threads)
+    blocks = [(0, 11), (11, 20), (20, 29)]
+    args = (chain, k, c, sc, [Plastic(red)] * 3, [r[:11], 2 * r[11:20], r[20:]], blocks)
+    monkeypatch.setenv('MKM_THREADS', '1')
+    serial = simulate_stepping(*args)
+    for threads in ('2', '3'):
+        monkeypatch.setenv('MKM_THREADS', threads)
+        chunked = simulate_stepping(*args)
+        for name in ('x', 'v', 'a', 'contact', 'stable', 'element_force'):
+            assert np.array_equal(getattr(chunked, name), getattr(serial, name)), name
+
+
 def test_history_force_without_laws_on_both_paths():
     k, c = np.array(PAPER_K_OPT), np.array(PAPER_C_OPT)
     sc = Scenario(kind='force', duration_s=0.2, force_time_s=(0.0, 0.05, 1.0),

@@ -82,10 +82,10 @@ def simulate_stepping(chain: Chain, k, c, scenario: Scenario, laws: Sequence = (
     run = Run(chain, k, c, scenario, laws, law_params, blocks)
     if run.compiled:
         from mkm_ros.model import stepping_kernel
-        z_out, f_out, u_out, c_out, alive = stepping_kernel.run(run)
+        outs = stepping_kernel.run(run)
     else:
-        z_out, f_out, u_out, c_out, alive = _run_numpy(run)
-    return _result(run, z_out, f_out, u_out, c_out, alive)
+        outs = _row_first(run, *_run_numpy(run))
+    return _result(run, *outs)
 
 
 def _run_numpy(run: Run):
@@ -153,15 +153,21 @@ def _run_numpy(run: Run):
     return z_out, f_out, u_out, c_out, alive
 
 
-def _result(run: Run, z_out, f_out, u_out, c_out, alive) -> SimResult:
-    """Time-first outputs of a loop -> SimResult (P, T, ...), accelerations from the forces."""
+def _row_first(run: Run, z_out, f_out, u_out, c_out, alive):
+    """Time-first outputs of the reference loop -> the kernel's row-first x, v, f, u, c, alive."""
     n = run.chain.n_masses
-    z_out = np.moveaxis(z_out, 0, 1)  # (P, T, S)
-    f_out = np.ascontiguousarray(np.moveaxis(f_out, 0, 1))
-    c_out = np.ascontiguousarray(c_out.T)
-    x = z_out[..., :n].copy()
-    v = z_out[..., n:].copy()
-    acc = np.moveaxis(u_out, 0, 1).copy()  # from the forces, so the laws are included exactly
+    z = np.moveaxis(z_out, 0, 1)  # (P, T, S)
+    return (z[..., :n].copy(), z[..., n:].copy(), np.ascontiguousarray(np.moveaxis(f_out, 0, 1)),
+            np.moveaxis(u_out, 0, 1).copy(), np.ascontiguousarray(c_out.T), alive)
+
+
+def _result(run: Run, x, v, f_out, acc, c_out, alive) -> SimResult:
+    """Row-first outputs of a loop -> SimResult (P, T, ...), accelerations from the forces.
+
+    x, v (P, T, N), element forces f_out (P, T, E), contact c_out (P, T) as the loops record
+    them; acc (P, T, N) the laws' mass forces, made the accelerations in place (from the forces,
+    so the laws are included exactly).
+    """
     acc[..., :-1] -= f_out
     acc[..., 1:] += f_out
     acc[..., -1] += run.scenario.front_force(run.scenario.t_s)[None, :]

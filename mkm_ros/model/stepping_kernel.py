@@ -10,7 +10,9 @@ batch.
 """
 from __future__ import annotations
 
+import os
 import warnings
+from concurrent.futures import ThreadPoolExecutor
 
 import numpy as np
 
@@ -28,44 +30,96 @@ _NO_LAW = compile_law(_no_force)
 
 
 def run(run):
-    """Integrate a prepared ``stepping.Run``; outputs as ``stepping._run_numpy``."""
+    """Integrate a prepared ``stepping.Run``.
+
+    Returns row-first x, v (P, T, N), element forces (P, T, E), mass forces of the laws
+    (P, T, N), contact (P, T) and alive (P,). The groups of rows are split into up to
+    ``threads()`` chunks, each integrated by its own call of the loop (which releases the GIL);
+    rows never mix, so every row gets the bits of a serial run.
+    """
     p, e = run.k.shape
     n = e + 1
-    s = 2 * n
     pad = -(-p // LANES) * LANES
-    groups = pad // LANES
     k = np.ones((pad, e))
     c = np.ones((pad, e))
     k[:p], c[:p] = run.k, run.c
+    t_n = run.scenario.n_samples
+    outs = (np.empty((p, t_n, n)), np.empty((p, t_n, n)), np.empty((p, t_n, e)),
+            np.empty((p, t_n, n)), np.empty((p, t_n), dtype=np.bool_))
+    alive = run.valid.copy()
+    groups = pad // LANES
+    chunks = min(threads(), groups)
+    cuts = [LANES * (groups * i // chunks) for i in range(chunks + 1)]
+    with warnings.catch_warnings():  # first-class functions are still labelled experimental
+        warnings.filterwarnings('ignore', message='First-class function type feature')
+        if chunks == 1:
+            _chunk(run, k, c, outs, alive, 0, pad)
+        else:
+            futures = [_pool().submit(_chunk, run, k, c, outs, alive, a, b)
+                       for a, b in zip(cuts[1:-1], cuts[2:])]
+            _chunk(run, k, c, outs, alive, cuts[0], cuts[1])
+            for f in futures:
+                f.result()
+    return outs + (alive,)
+
+
+def threads() -> int:
+    """Threads a stepping run may use: MKM_THREADS, else the cores this process may run on."""
+    wanted = os.environ.get('MKM_THREADS', '').strip()
+    if wanted:
+        return max(1, int(wanted))
+    try:
+        return max(1, len(os.sched_getaffinity(0)))
+    except AttributeError:  # pragma: no cover - not on Linux
+        return max(1, os.cpu_count() or 1)
+
+
+_POOL = []
+
+
+def _pool() -> ThreadPoolExecutor:
+    """The process' worker threads of the chunked runs, started on first use."""
+    if not _POOL:
+        _POOL.append(ThreadPoolExecutor(max(1, threads() - 1), thread_name_prefix='stepping'))
+    return _POOL[0]
+
+
+def _chunk(run, k, c, outs, alive, r0, r1):
+    """Integrate the padded rows r0..r1 (whole groups); writes their rows of outs and alive."""
+    p, e = run.k.shape
+    n = e + 1
+    s = 2 * n
+    q1 = min(r1, p)
+    kc, cc = k[r0:r1], c[r0:r1]
+    groups = (r1 - r0) // LANES
     # (mode, group, input q, output i, lane): [Phi | Gamma]^T in the layout mat_vec reads,
     # from expm of the transposed generators (expm(A^T) = expm(A)^T), group by group
     gen = np.zeros((2, groups, s + n, padded(s + n), LANES))
     for held in (False, True):
-        a = input_matrix(run.m, k, c, held).reshape(groups, LANES, s + n, s + n)
+        a = input_matrix(run.m, kc, cc, held).reshape(groups, LANES, s + n, s + n)
         gen[int(held), :, :, :s + n, :] = a.transpose(0, 3, 2, 1)
     mats_t = _step_matrices(gen, run.h, padded(s))
+    laws, blocks, params, states = [], [], [], []
+    for law, (a, b), prm, st in zip(run.laws, run.blocks, run.params, run.states):
+        lo, hi = max(a, r0), min(b, q1)
+        if lo < hi:  # the law's rows in this chunk
+            laws.append(kernel_of(law))
+            blocks.append((lo - r0, hi - r0))
+            params.append(prm[lo - a:hi - a])
+            states.append(st[lo - a:hi - a])
     # padded with no-op laws to a multiple of 8, so that few loop specialisations (each a
     # compilation of its own) serve any number of laws
-    spare = -len(run.laws) % 8 or (8 if not run.laws else 0)
-    laws = tuple(kernel_of(law) for law in run.laws) + (_NO_LAW,) * spare
-    blocks = np.concatenate([run.blocks.reshape(-1, 2), np.zeros((spare, 2), np.int64)])
-    params = tuple(run.params) + (np.zeros((0, 0)),) * spare
-    states = tuple(run.states) + (np.zeros((0, 0)),) * spare
-    t_n = run.scenario.n_samples
-    z_out = np.empty((t_n, p, s))
-    f_out = np.empty((t_n, p, e))
-    u_out = np.empty((t_n, p, n))
-    c_out = np.empty((t_n, p), dtype=np.bool_)
-    alive = run.valid.copy()
+    spare = -len(laws) % 8 or (8 if not laws else 0)
+    laws = tuple(laws) + (_NO_LAW,) * spare
+    blocks = np.array(blocks + [(0, 0)] * spare, dtype=np.int64)
+    params = tuple(params) + (np.zeros((0, 0)),) * spare
+    states = tuple(states) + (np.zeros((0, 0)),) * spare
     v0 = run.scenario.v0_mps if run.barrier else 0.0
-    with warnings.catch_warnings():  # first-class functions are still labelled experimental
-        warnings.filterwarnings('ignore', message='First-class function type feature')
-        _loop(mats_t, run.front, k, c, laws, blocks, params, states, run.barrier, v0, run.sub,
-              run.h, run.steps, z_out, f_out, u_out, c_out, alive)
-    return z_out, f_out, u_out, c_out, alive
+    _loop(mats_t, run.front, kc, cc, laws, blocks, params, states, run.barrier, v0, run.sub,
+          run.h, run.steps, *(o[r0:q1] for o in outs), alive[r0:q1])
 
 
-@njit(error_model='numpy')
+@njit(error_model='numpy', nogil=True)
 def _step_matrices(gen, h, cols):
     """[Phi | Gamma]^T of both modes for every group: expm(gen h), the first ``cols`` columns."""
     modes, groups, rows, width = gen.shape[:4]
@@ -79,9 +133,9 @@ def _step_matrices(gen, h, cols):
     return out
 
 
-@njit
+@njit(nogil=True)
 def _loop(mats_t, front, k, c, laws, blocks, params, states, barrier, v0, sub, h, steps,
-          z_out, f_out, u_out, c_out, alive):
+          x_out, v_out, f_out, u_out, c_out, alive):
     pad, e = k.shape
     n = e + 1
     s = 2 * n
@@ -103,10 +157,12 @@ def _loop(mats_t, front, k, c, laws, blocks, params, states, barrier, v0, sub, h
         for j in range(len(laws)):
             a = blocks[j, 0]
             b = blocks[j, 1]
+            if a == b:  # the no-op laws that pad the tuple
+                continue
             laws[j](step * h, h, x[a:b], v[a:b], delta[a:b], ddelta[a:b], k[a:b], c[a:b],
                     params[j], states[j], extra[a:b], mass[a:b])
         _rows(mats_t, cur, zu, front, k, c, barrier, step, step % sub == 0, step // sub, x, v,
-              delta, ddelta, extra, mass, contact, z_out, f_out, u_out, c_out, alive)
+              delta, ddelta, extra, mass, contact, x_out, v_out, f_out, u_out, c_out, alive)
         if step == steps - 1:
             break
         for g in range(groups):
@@ -132,7 +188,7 @@ def _unpack(zu, x, v, delta, ddelta, extra, mass):
 
 @njit
 def _rows(mats_t, cur, zu, front, k, c, barrier, step, record, col, x, v, delta, ddelta,
-          extra, mass, contact, z_out, f_out, u_out, c_out, alive):
+          extra, mass, contact, x_out, v_out, f_out, u_out, c_out, alive):
     """Finish every row after the laws ran, lane-innermost.
 
     Contact switch, output sample, blow-up check, then the inputs of the exact advance (mass
@@ -151,14 +207,14 @@ def _rows(mats_t, cur, zu, front, k, c, barrier, step, record, col, x, v, delta,
             if flip:
                 _flip(r, mats_t, cur, zu, x, v, contact)
     if record:
-        for r in range(z_out.shape[1]):
+        for r in range(x_out.shape[0]):  # the real rows (the last group may be padded)
             for i in range(n):
-                z_out[col, r, i] = x[r, i]
-                z_out[col, r, n + i] = v[r, i]
-                u_out[col, r, i] = mass[r, i]
+                x_out[r, col, i] = x[r, i]
+                v_out[r, col, i] = v[r, i]
+                u_out[r, col, i] = mass[r, i]
             for i in range(e):
-                f_out[col, r, i] = k[r, i] * delta[r, i] + c[r, i] * ddelta[r, i] + extra[r, i]
-            c_out[col, r] = contact[r]
+                f_out[r, col, i] = k[r, i] * delta[r, i] + c[r, i] * ddelta[r, i] + extra[r, i]
+            c_out[r, col] = contact[r]
             if col % 20 == 0 and _blown_up(x[r], v[r]):
                 # zeroed: it integrates harmlessly from here and is reported unstable
                 alive[r] = False
