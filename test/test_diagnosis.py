@@ -21,6 +21,7 @@ from mkm_ros.diagnosis.floor import measure_floor
 from mkm_ros.diagnosis.flow import too_short, uniform_chain
 from mkm_ros.errors import InputError
 from mkm_ros.fitting.problem import build_problem
+from mkm_ros.model import jit
 from mkm_ros.model.chain import Chain, single_kelvin
 from mkm_ros.model.extended import ExtendedChain, LawContext
 from mkm_ros.model.simulate import Scenario, simulate, simulate_stepping
@@ -223,6 +224,19 @@ def test_structural_mode_is_a_base_excited_oscillator():
     sine = np.sin(2 * np.pi * 25.0 * t)[None]
     gain = np.abs(oscillator_response(sine, dt, [25.0], [0.05])[0][-5000:]).max()
     assert abs(gain - np.sqrt(1 + (2 * 0.05) ** 2) / (2 * 0.05)) < 0.2  # resonance 1/(2 zeta)
+
+
+def test_structural_mode_kernel_gives_the_numpy_bits():
+    rng = np.random.default_rng(2)
+    accel = rng.standard_normal((5, 3000)) * 300.0
+    freq, zeta = rng.uniform(15.0, 40.0, 5), rng.uniform(0.02, 0.7, 5)
+    fast = oscillator_response(accel, 1e-4, freq, zeta)
+    before = jit.use_compiled(False)
+    try:
+        ref = oscillator_response(accel, 1e-4, freq, zeta)
+    finally:
+        jit.use_compiled(before)
+    assert np.array_equal(fast, ref)
 
 
 def test_laws_stay_bounded_on_stiff_light_elements():

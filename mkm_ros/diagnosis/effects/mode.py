@@ -6,6 +6,8 @@ from dataclasses import replace
 import numpy as np
 
 from mkm_ros.diagnosis.residual import DOMINANT_BAND
+from mkm_ros.model import jit
+from mkm_ros.model.jit import njit
 from mkm_ros.model.extended import Effect, EffectParam
 from mkm_ros.model.simulate import SimResult
 
@@ -28,14 +30,29 @@ def oscillator_response(accel: np.ndarray, dt_s: float, freq_hz, zeta) -> np.nda
     d = ((2.0 * b0 - 2.0 * kk ** 2) / d0, (kk ** 2 - b1 * kk + b0) / d0)
     x = np.asarray(accel, float)
     y = np.zeros_like(x)
+    coef = [np.ascontiguousarray(np.broadcast_to(q, (x.shape[0], 1))[:, 0]) for q in n + d]
+    if jit.compiled():
+        _recursion(np.ascontiguousarray(x), *coef, y)
+        return y
     x1 = x2 = y1 = y2 = np.zeros(x.shape[0])
     for i in range(x.shape[1]):
         xi = x[:, i]
-        yi = (n[0][:, 0] * xi + n[1][:, 0] * x1 + n[2][:, 0] * x2
-              - d[0][:, 0] * y1 - d[1][:, 0] * y2)
+        yi = (coef[0] * xi + coef[1] * x1 + coef[2] * x2 - coef[3] * y1 - coef[4] * y2)
         y[:, i] = yi
         x2, x1, y2, y1 = x1, xi, y1, yi
     return y
+
+
+@njit
+def _recursion(x, n0, n1, n2, d0, d1, y):
+    """The recursion of ``oscillator_response`` set by set (its NumPy loop's arithmetic)."""
+    for r in range(x.shape[0]):
+        x1 = x2 = y1 = y2 = 0.0
+        for i in range(x.shape[1]):
+            xi = x[r, i]
+            yi = n0[r] * xi + n1[r] * x1 + n2[r] * x2 - d0[r] * y1 - d1[r] * y2
+            y[r, i] = yi
+            x2, x1, y2, y1 = x1, xi, y1, yi
 
 
 class StructuralMode(Effect):
