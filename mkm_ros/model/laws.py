@@ -11,7 +11,7 @@ Protocol (``ElementLaw``)::
     n_params: int                                   # parameters per row
     init_state(k, c, params) -> (R, n_state) array  # state at t = 0, float64, C order
     force(t_s, h_s, x, v, delta, ddelta, k, c, params, state, element_out, mass_out) -> None
-    kernel: ``force`` compiled with LAW_SIGNATURE, or None
+    kernel: ``force`` (or its loop twin) compiled with LAW_SIGNATURE, or None
 
 A law written as a class holds both as static methods of one module-level function::
 
@@ -38,7 +38,10 @@ forward, all float64 2-D arrays in C order except the two scalars):
 np.minimum, np.where, np.abs, slicing, in-place updates, or plain loops; no Python objects).
 Constants a law needs (its LawContext, the impact speed, ...) go into ``state`` at
 ``init_state``. The compiled and the NumPy path then compute the same law, and a test pins the
-kernel to the reference bit for bit.
+kernel to the reference bit for bit. A kernel may instead compile a twin of ``force`` written
+as loops over rows and elements with the same scalar arithmetic (the library's laws do: each
+array expression of ``force`` allocates a temporary at every substep, which costs a compiled
+call ten times the loop's time).
 
 Choice of path: ``simulate_stepping`` runs its compiled loop when numba is available
 (``mkm_ros.model.jit.compiled()``) and every law of the run has a kernel; otherwise the NumPy

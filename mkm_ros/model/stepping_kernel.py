@@ -152,6 +152,8 @@ def _loop(mats_t, front, k, c, laws, blocks, params, states, barrier, v0, sub, h
     cur = mats_t[1 if barrier else 0].copy()  # [Phi | Gamma]^T of each row's contact mode
     if barrier:
         zu[:, n:s - 1, :] = v0  # the front mass is stopped by the impact
+    # flat views of each group, made once: a reshape in the loop is a helper call each time
+    cur_f, zu_f, zn_f = cur.reshape(groups, -1), zu.reshape(groups, -1), zn.reshape(groups, -1)
     for step in range(steps):
         _unpack(zu, x, v, delta, ddelta, extra, mass)
         for j in range(len(laws)):
@@ -166,8 +168,9 @@ def _loop(mats_t, front, k, c, laws, blocks, params, states, barrier, v0, sub, h
         if step == steps - 1:
             break
         for g in range(groups):
-            mat_vec(cur[g].reshape(-1), zu[g].reshape(-1), zn[g].reshape(-1), rows, cols)
-            zu[g, :s, :] = zn[g, :s, :]
+            mat_vec(cur_f[g], zu_f[g], zn_f[g], rows, cols)
+            for q in range(s * LANES):  # the new state; the mass forces follow in _rows
+                zu_f[g, q] = zn_f[g, q]
 
 
 @njit

@@ -21,12 +21,22 @@ def detach_force(t_s, h_s, x, v, delta, ddelta, k, c, params, state, element_out
     mass_out[:, 0] -= np.where(state[:, 0] > 0.0, state[:, 1] * f1, 0.0)
 
 
+def detach_force_loop(t_s, h_s, x, v, delta, ddelta, k, c, params, state, element_out,
+                      mass_out):
+    """Compute ``detach_force`` row by row: its kernel (no temporaries, same bits)."""
+    for r in range(x.shape[0]):
+        f1 = k[r, 0] * delta[r, 0] + c[r, 0] * ddelta[r, 0]
+        if f1 > state[r, 2]:
+            state[r, 0] = 1.0
+        mass_out[r, 0] -= state[r, 1] * f1 if state[r, 0] > 0.0 else 0.0
+
+
 class DetachingMassLaw:
     """``detach_force`` as a law; params (P, 2) [mu, Fd]."""
 
     n_params = 2
     force = staticmethod(detach_force)
-    kernel = staticmethod(compile_law(detach_force))
+    kernel = staticmethod(compile_law(detach_force_loop))
 
     def __init__(self, ctx):
         self.ctx = ctx

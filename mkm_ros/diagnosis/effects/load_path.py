@@ -34,12 +34,23 @@ def load_path_force(t_s, h_s, x, v, delta, ddelta, k, c, params, state, element_
     mass_out[:, n - 1] += f
 
 
+def load_path_force_loop(t_s, h_s, x, v, delta, ddelta, k, c, params, state, element_out,
+                         mass_out):
+    """Compute ``load_path_force`` row by row: its kernel (no temporaries, same bits)."""
+    n = x.shape[1]
+    for r in range(x.shape[0]):
+        a = int(state[0, 2])
+        f = state[r, 1] * np.maximum(x[r, a] - x[r, n - 1] - state[r, 0], 0.0)
+        mass_out[r, a] -= f
+        mass_out[r, n - 1] += f
+
+
 class SecondLoadPathLaw:
     """``load_path_force`` as a law; params (P, 2) [g, k2]."""
 
     n_params = 2
     force = staticmethod(load_path_force)
-    kernel = staticmethod(compile_law(load_path_force))
+    kernel = staticmethod(compile_law(load_path_force_loop))
 
     def __init__(self, ctx):
         self.ctx = ctx

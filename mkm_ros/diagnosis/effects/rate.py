@@ -19,12 +19,22 @@ def rate_force(t_s, h_s, x, v, delta, ddelta, k, c, params, state, element_out, 
     element_out += state[:, :e] * ddelta * gain / np.maximum(1.0, state[:, e:2 * e] * gain)
 
 
+def rate_force_loop(t_s, h_s, x, v, delta, ddelta, k, c, params, state, element_out, mass_out):
+    """Compute ``rate_force`` element by element: its kernel (no temporaries, same bits)."""
+    e = delta.shape[1]
+    for r in range(delta.shape[0]):
+        for i in range(e):
+            dd = ddelta[r, i]
+            gain = np.power(np.abs(dd) * state[r, 2 * e], state[r, 2 * e + 1])
+            element_out[r, i] += state[r, i] * dd * gain / np.maximum(1.0, state[r, e + i] * gain)
+
+
 class RateDependentDampingLaw:
     """``rate_force`` as a law; params (P, 2) [g, n]."""
 
     n_params = 2
     force = staticmethod(rate_force)
-    kernel = staticmethod(compile_law(rate_force))
+    kernel = staticmethod(compile_law(rate_force_loop))
 
     def __init__(self, ctx):
         self.ctx = ctx

@@ -40,12 +40,35 @@ def plateau_force(t_s, h_s, x, v, delta, ddelta, k, c, params, state, element_ou
     element_out -= (1.0 - state[:, 2 * e:]) * k * np.minimum(np.maximum(delta, 0.0), dp)
 
 
+def progressive_force_loop(t_s, h_s, x, v, delta, ddelta, k, c, params, state, element_out,
+                           mass_out):
+    """Compute ``progressive_force`` element by element: its kernel (no temporaries, same bits)."""
+    for r in range(delta.shape[0]):
+        d0 = state[r, 0]
+        for i in range(delta.shape[1]):
+            over = np.maximum(delta[r, i] - d0, 0.0) / d0
+            element_out[r, i] += state[r, 2 + i] * d0 * np.power(over, state[r, 1])
+
+
+def plateau_force_loop(t_s, h_s, x, v, delta, ddelta, k, c, params, state, element_out,
+                       mass_out):
+    """Compute ``plateau_force`` element by element: its kernel (no temporaries, same bits)."""
+    e = delta.shape[1]
+    for r in range(delta.shape[0]):
+        soft = 1.0 - state[r, 2 * e]
+        for i in range(e):
+            d = delta[r, i]
+            dp = np.maximum(state[r, i], d - state[r, e + i])
+            state[r, i] = dp
+            element_out[r, i] -= soft * k[r, i] * np.minimum(np.maximum(d, 0.0), dp)
+
+
 class ProgressiveStiffnessLaw:
     """``progressive_force`` as a law; params (P, 3) [d0, b, n]."""
 
     n_params = 3
     force = staticmethod(progressive_force)
-    kernel = staticmethod(compile_law(progressive_force))
+    kernel = staticmethod(compile_law(progressive_force_loop))
 
     def __init__(self, ctx):
         self.ctx = ctx
@@ -61,7 +84,7 @@ class CrushForcePlateauLaw:
 
     n_params = 2
     force = staticmethod(plateau_force)
-    kernel = staticmethod(compile_law(plateau_force))
+    kernel = staticmethod(compile_law(plateau_force_loop))
 
     def __init__(self, ctx):
         self.ctx = ctx

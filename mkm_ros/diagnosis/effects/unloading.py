@@ -26,12 +26,28 @@ def plastic_force(t_s, h_s, x, v, delta, ddelta, k, c, params, state, element_ou
     element_out += (total - k * delta - damper) / soft
 
 
+def plastic_force_loop(t_s, h_s, x, v, delta, ddelta, k, c, params, state, element_out,
+                       mass_out):
+    """Compute ``plastic_force`` element by element: its kernel (no temporaries, same bits)."""
+    e = delta.shape[1]
+    for r in range(delta.shape[0]):
+        for i in range(e):
+            d = delta[r, i]
+            dmax = np.maximum(state[r, i], d)
+            state[r, i] = dmax
+            spring = k[r, i] * dmax - state[r, e + i] * (dmax - d)
+            damper = c[r, i] * ddelta[r, i]
+            total = np.maximum(spring + damper, 0.0) if spring > 0.0 else 0.0
+            soft = state[r, 2 * e + i] if total > 0.0 and d < dmax else 1.0
+            element_out[r, i] += (total - k[r, i] * d - damper) / soft
+
+
 class PlasticUnloadingLaw:
     """``plastic_force`` as a law; params (P, 1) r = ku / k."""
 
     n_params = 1
     force = staticmethod(plastic_force)
-    kernel = staticmethod(compile_law(plastic_force))
+    kernel = staticmethod(compile_law(plastic_force_loop))
 
     def __init__(self, ctx):
         self.ctx = ctx
