@@ -184,16 +184,17 @@ def test_compiled_laws_match_their_numpy_reference():
                                      'body_mass_kg': 1000.0, 'peak_accel_mps2': 300.0})[:1],
                            5, axis=0)
         k, c = 1e5 + 1e6 * rng.random((5, 6)), 1e3 + 1e4 * rng.random((5, 6))
-        x, v = 0.1 * rng.random((5, 7)), rng.standard_normal((5, 7))
-        delta, ddelta = x[:, :-1] - x[:, 1:], v[:, :-1] - v[:, 1:]
-        outs = []
-        for fn in (law.force, law.kernel):
-            state = law.init_state(k, c, params)
-            el, ms = np.zeros_like(delta), np.zeros_like(x)
-            fn(0.0, 2.5e-4, x, v, delta, ddelta, k, c, params, state, el, ms)
-            outs.append((el, ms, state))
-        for a, b in zip(*outs):
-            assert np.array_equal(a, b), e.name
+        states = [law.init_state(k, c, params) for _ in range(2)]
+        for step in range(4):  # loading and unloading: the states carry over (loop kernels)
+            x, v = 0.1 * rng.random((5, 7)), rng.standard_normal((5, 7))
+            delta, ddelta = x[:, :-1] - x[:, 1:], v[:, :-1] - v[:, 1:]
+            outs = []
+            for fn, state in zip((law.force, law.kernel), states):
+                el, ms = np.zeros_like(delta), np.zeros_like(x)
+                fn(step * 2.5e-4, 2.5e-4, x, v, delta, ddelta, k, c, params, state, el, ms)
+                outs.append((el, ms, state))
+            for a, b in zip(*outs):
+                assert np.array_equal(a, b), e.name
 
 
 def test_detaching_mass_makes_the_body_lighter_after_its_mounts_break():
