@@ -57,6 +57,11 @@ def njit(*args, **kw):
     return _numba.njit(*args, **kw)
 
 
+def typeof(value):
+    """Return numba's type of a Python value (numba must be installed)."""
+    return _numba.typeof(value)
+
+
 def types():
     """Return numba's types module (None without numba)."""
     return None if _numba is None else _numba.types

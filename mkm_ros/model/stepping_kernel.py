@@ -16,6 +16,7 @@ from concurrent.futures import ThreadPoolExecutor
 
 import numpy as np
 
+from mkm_ros.model import jit
 from mkm_ros.model.jit import njit
 from mkm_ros.model.lanes import LANES, expm_levels, mat_vec, padded
 from mkm_ros.model.linalg import input_matrix
@@ -114,9 +115,40 @@ def _chunk(run, k, c, outs, alive, r0, r1):
     blocks = np.array(blocks + [(0, 0)] * spare, dtype=np.int64)
     params = tuple(params) + (np.zeros((0, 0)),) * spare
     states = tuple(states) + (np.zeros((0, 0)),) * spare
-    v0 = run.scenario.v0_mps if run.barrier else 0.0
-    _loop(mats_t, run.front, kc, cc, laws, blocks, params, states, run.barrier, v0, run.sub,
-          run.h, run.steps, *(o[r0:q1] for o in outs), alive[r0:q1])
+    v0 = float(run.scenario.v0_mps) if run.barrier else 0.0
+    _call_loop(mats_t, run.front, kc, cc, laws, blocks, params, states, bool(run.barrier), v0,
+               int(run.sub), float(run.h), int(run.steps), *(o[r0:q1] for o in outs),
+               alive[r0:q1])
+
+
+_ENTRIES: dict = {}
+
+
+def _call_loop(*args):
+    """Call ``_loop``: its compiled entry point straight, once the loop is typed for such args.
+
+    numba types a tuple of first-class functions in Python at every call (about a millisecond,
+    with the GIL held); the key here (the law kernels themselves, every array's dtype, rank and
+    C order, the scalars' types) decides the same signature in microseconds.
+    """
+    key = tuple(_kind(a) for a in args)
+    entry = _ENTRIES.get(key)
+    if entry is None:
+        _loop(*args)
+        compiled = _loop.overloads.get(tuple(jit.typeof(a) for a in args))
+        if compiled is not None:
+            _ENTRIES[key] = compiled.entry_point
+        return
+    entry(*args)
+
+
+def _kind(arg):
+    """What decides the numba type of an argument of ``_loop`` (the kernels by identity)."""
+    if isinstance(arg, np.ndarray):
+        return arg.dtype.char, arg.ndim, arg.flags.c_contiguous
+    if isinstance(arg, tuple):
+        return tuple(_kind(a) if isinstance(a, np.ndarray) else id(a) for a in arg)
+    return type(arg)
 
 
 @njit(error_model='numpy', nogil=True)
