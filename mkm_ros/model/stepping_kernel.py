@@ -143,7 +143,7 @@ def _call_loop(*args):
 
 
 def _kind(arg):
-    """What decides the numba type of an argument of ``_loop`` (the kernels by identity)."""
+    """Return what decides the numba type of an argument of ``_loop`` (kernels by identity)."""
     if isinstance(arg, np.ndarray):
         return arg.dtype.char, arg.ndim, arg.flags.c_contiguous
     if isinstance(arg, tuple):
