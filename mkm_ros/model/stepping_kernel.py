@@ -79,7 +79,7 @@ _POOL = []
 
 
 def _pool() -> ThreadPoolExecutor:
-    """The process' worker threads of the chunked runs, started on first use."""
+    """Return the worker threads of the chunked runs (started on first use)."""
     if not _POOL:
         _POOL.append(ThreadPoolExecutor(max(1, threads() - 1), thread_name_prefix='stepping'))
     return _POOL[0]

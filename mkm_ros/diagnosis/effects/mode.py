@@ -45,7 +45,7 @@ def oscillator_response(accel: np.ndarray, dt_s: float, freq_hz, zeta) -> np.nda
 
 @njit
 def _recursion(x, n0, n1, n2, d0, d1, y):
-    """The recursion of ``oscillator_response`` set by set (its NumPy loop's arithmetic)."""
+    """Run the recursion of ``oscillator_response`` set by set (its NumPy loop's arithmetic)."""
     for r in range(x.shape[0]):
         x1 = x2 = y1 = y2 = 0.0
         for i in range(x.shape[1]):
