@@ -137,6 +137,22 @@ def test_grade_limits_are_strict():
         'excellent', 'good', 'good', 'fair', 'fair', 'poor', 'poor']
 
 
+def test_dtw_compiled_rows_give_the_numpy_path():
+    from mkm_ros.model import jit
+    if not jit.compiled():
+        pytest.skip('numba not in use')
+    rng = np.random.default_rng(3)
+    x = np.round(rng.normal(size=300), 1)  # rounded: ties between steps, decided by the bits
+    for w, y in ((0, x[::-1].copy()), (29, np.round(rng.normal(size=300), 1)), (299, x + 0.5)):
+        fast = dtw_path(x, y, w)
+        before = jit.use_compiled(False)
+        try:
+            ref = dtw_path(x, y, w)
+        finally:
+            jit.use_compiled(before)
+        assert all(np.array_equal(a, b) for a, b in zip(fast, ref))
+
+
 def test_dtw_matches_textbook_and_is_fast():
     rng = np.random.default_rng(0)
     for w in (0, 3, 7, 59):

@@ -16,6 +16,8 @@ from dataclasses import dataclass
 import numpy as np
 
 from mkm_ros.errors import InputError
+from mkm_ros.model import jit
+from mkm_ros.model.jit import njit
 
 A0, B0, KZ = 0.05, 0.5, 2  # corridor: inner / outer relative half-width, exponent
 EPS_P, KP = 0.2, 1  # phase: largest shift as a fraction of the length, exponent
@@ -141,6 +143,10 @@ def dtw_path(x, y, window):
     w = max(int(window), 0)
     acc = np.full((n + 1, n + 1), np.inf)  # acc[i+1, j+1] = cost of the best path to (i, j)
     acc[0, 0] = 0.0
+    if jit.compiled():  # the same rows element by element, compiled
+        _dtw_rows(np.ascontiguousarray(x, dtype=float), np.ascontiguousarray(y, dtype=float),
+                  w, acc)
+        return _backtrack(acc)
     for i in range(n):
         lo, hi = max(0, i - w), min(n, i + w + 1)
         d = (x[i] - y[lo:hi]) ** 2
@@ -148,6 +154,22 @@ def dtw_path(x, y, window):
         s = np.cumsum(d)
         acc[i + 1, lo + 1:hi + 1] = s + np.minimum.accumulate(tmp - s)  # then from the left
     return _backtrack(acc)
+
+
+@njit
+def _dtw_rows(x, y, w, acc):
+    """Fill acc as the NumPy rows of ``dtw_path`` do, element by element (the same bits)."""
+    n = x.size
+    for i in range(n):
+        lo, hi = max(0, i - w), min(n, i + w + 1)
+        s = m = 0.0
+        for j in range(lo, hi):
+            diff = x[i] - y[j]
+            d = diff * diff
+            tmp = d + np.minimum(acc[i, j + 1], acc[i, j])  # from above / diagonal
+            s = d if j == lo else s + d  # cumsum(d)
+            m = tmp - s if j == lo else np.minimum(m, tmp - s)  # minimum.accumulate(tmp - s)
+            acc[i + 1, j + 1] = s + m
 
 
 def _backtrack(acc):
