@@ -62,6 +62,16 @@ def typeof(value):
     return _numba.typeof(value)
 
 
+def first_class(kernel, signature):
+    """Return a kernel compiled for ``signature`` as numba's first-class function object.
+
+    Its address is looked up once; passing the dispatcher itself costs numba a look-up of its
+    compile result in Python at every call.
+    """
+    from numba.core.types.function_type import CompileResultWAP
+    return CompileResultWAP(kernel.overloads[signature.args])
+
+
 def types():
     """Return numba's types module (None without numba)."""
     return None if _numba is None else _numba.types

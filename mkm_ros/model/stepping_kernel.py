@@ -20,7 +20,7 @@ from mkm_ros.model import jit
 from mkm_ros.model.jit import njit
 from mkm_ros.model.lanes import LANES, expm_levels, mat_vec, padded
 from mkm_ros.model.linalg import input_matrix
-from mkm_ros.model.laws import compile_law, kernel_of
+from mkm_ros.model.laws import LAW_SIGNATURE, compile_law, kernel_of
 
 
 def _no_force(t_s, h_s, x, v, delta, ddelta, k, c, params, state, element_out, mass_out):
@@ -104,14 +104,14 @@ def _chunk(run, k, c, outs, alive, r0, r1):
     for law, (a, b), prm, st in zip(run.laws, run.blocks, run.params, run.states):
         lo, hi = max(a, r0), min(b, q1)
         if lo < hi:  # the law's rows in this chunk
-            laws.append(kernel_of(law))
+            laws.append(_first_class(kernel_of(law)))
             blocks.append((lo - r0, hi - r0))
             params.append(prm[lo - a:hi - a])
             states.append(st[lo - a:hi - a])
     # padded with no-op laws to a multiple of 8, so that few loop specialisations (each a
     # compilation of its own) serve any number of laws
     spare = -len(laws) % 8 or (8 if not laws else 0)
-    laws = tuple(laws) + (_NO_LAW,) * spare
+    laws = tuple(laws) + (_first_class(_NO_LAW),) * spare
     blocks = np.array(blocks + [(0, 0)] * spare, dtype=np.int64)
     params = tuple(params) + (np.zeros((0, 0)),) * spare
     states = tuple(states) + (np.zeros((0, 0)),) * spare
@@ -119,6 +119,17 @@ def _chunk(run, k, c, outs, alive, r0, r1):
     _call_loop(mats_t, run.front, kc, cc, laws, blocks, params, states, bool(run.barrier), v0,
                int(run.sub), float(run.h), int(run.steps), *(o[r0:q1] for o in outs),
                alive[r0:q1])
+
+
+_FIRST_CLASS: dict = {}
+
+
+def _first_class(kernel):
+    """Return a law kernel as a first-class function of LAW_SIGNATURE, made once per kernel."""
+    out = _FIRST_CLASS.get(kernel)
+    if out is None:
+        out = _FIRST_CLASS[kernel] = jit.first_class(kernel, LAW_SIGNATURE)
+    return out
 
 
 _ENTRIES: dict = {}
