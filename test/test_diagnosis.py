@@ -424,3 +424,21 @@ def test_the_bundled_verdict_is_stable_under_small_perturbations_and_seeds():
         assert d.final.error <= d.reference.error + 1e-9  # extended models nest the chain
         assert d.floor.source == 'redundant_sensors' and d.anchor is not None
     assert len(set(map(str, runs))) == 1, runs
+
+
+def test_discovered_law_kernel_gives_the_numpy_bits():
+    from mkm_ros.diagnosis.discovery import DiscoveredLawKernel
+    if not jit.compiled():
+        pytest.skip('numba not in use')
+    rng = np.random.default_rng(6)
+    state = np.column_stack([np.zeros(5), np.full(5, 0.6), rng.standard_normal((5, 11)) * 1e4,
+                             np.full(5, 1.3)])
+    states, outs, params = [state, state.copy()], [np.zeros((5, 7)), np.zeros((5, 7))], \
+        rng.uniform(0.0, 2.0, (5, 1))
+    for _ in range(4):
+        x, v = 0.5 * rng.standard_normal((5, 7)), 10.0 * rng.standard_normal((5, 7))
+        for fn, st, out in zip((DiscoveredLawKernel.force, DiscoveredLawKernel.kernel), states,
+                               outs):
+            fn(0.0, 1e-4, x, v, x[:, :-1] - x[:, 1:], v[:, :-1] - v[:, 1:], np.ones((5, 6)),
+               np.ones((5, 6)), params, st, np.zeros((5, 6)), out)
+        assert np.array_equal(outs[0], outs[1]) and np.array_equal(states[0], states[1])

@@ -163,12 +163,34 @@ def discovered_force(t_s, h_s, x, v, delta, ddelta, k, c, params, state, element
     mass_out[:, n - 1] += f
 
 
+
+def discovered_force_loop(t_s, h_s, x, v, delta, ddelta, k, c, params, state, element_out,
+                          mass_out):
+    """Compute ``discovered_force`` row by row: its kernel (no temporaries, same bits)."""
+    n = x.shape[1]
+    for r in range(x.shape[0]):
+        dd = x[r, 0] - x[r, n - 1]
+        vv = v[r, 0] - v[r, n - 1]
+        dmax = np.maximum(state[r, 0], dd)
+        state[r, 0] = dmax
+        crush = state[r, 1]
+        load = 1.0 if vv > 0.0 else 0.0
+        f = (state[r, 2] * dd + state[r, 3] * dd * dd + state[r, 4] * dd * dd * dd
+             + state[r, 5] * vv + state[r, 6] * vv * np.abs(vv) + state[r, 7] * np.sign(vv)
+             + state[r, 8] * load * dd + state[r, 9] * (1.0 - load) * (dmax - dd)
+             + state[r, 10] * np.maximum(dd - GAPS[0] * crush, 0.0)
+             + state[r, 11] * np.maximum(dd - GAPS[1] * crush, 0.0)
+             + state[r, 12] * np.maximum(dd - GAPS[2] * crush, 0.0))
+        f = params[r, 0] * f / state[r, 13]
+        mass_out[r, 0] -= f
+        mass_out[r, n - 1] += f
+
 class DiscoveredLawKernel:
     """``discovered_force`` as a law for the stepping integrator."""
 
     n_params = 1
     force = staticmethod(discovered_force)
-    kernel = staticmethod(compile_law(discovered_force))
+    kernel = staticmethod(compile_law(discovered_force_loop))
 
     def __init__(self, ctx, coefficients: np.ndarray, crush: float):
         self.ctx, self.coef, self.crush = ctx, coefficients, crush
