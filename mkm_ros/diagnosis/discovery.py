@@ -163,7 +163,6 @@ def discovered_force(t_s, h_s, x, v, delta, ddelta, k, c, params, state, element
     mass_out[:, n - 1] += f
 
 
-
 def discovered_force_loop(t_s, h_s, x, v, delta, ddelta, k, c, params, state, element_out,
                           mass_out):
     """Compute ``discovered_force`` row by row: its kernel (no temporaries, same bits)."""
@@ -184,6 +183,7 @@ def discovered_force_loop(t_s, h_s, x, v, delta, ddelta, k, c, params, state, el
         f = params[r, 0] * f / state[r, 13]
         mass_out[r, 0] -= f
         mass_out[r, n - 1] += f
+
 
 class DiscoveredLawKernel:
     """``discovered_force`` as a law for the stepping integrator."""
