@@ -34,9 +34,9 @@ def run(run):
     """Integrate a prepared ``stepping.Run``.
 
     Returns row-first x, v (P, T, N), element forces (P, T, E), mass forces of the laws
-    (P, T, N), contact (P, T) and alive (P,). The groups of rows are split into up to
-    ``threads()`` chunks, each integrated by its own call of the loop (which releases the GIL);
-    rows never mix, so every row gets the bits of a serial run.
+    (P, T, N), contact (P, T) and alive (P,). With ``threads()`` > 1 the groups of rows are
+    split into as many chunks, each integrated by its own call of the loop (which releases the
+    GIL); rows never mix, so every row gets the bits of a serial run.
     """
     p, e = run.k.shape
     n = e + 1
@@ -65,14 +65,14 @@ def run(run):
 
 
 def threads() -> int:
-    """Threads a stepping run may use: MKM_THREADS, else the cores this process may run on."""
+    """Threads a stepping run may use: MKM_THREADS (default 1).
+
+    Opt-in: on the 2-vCPU VM this was built on two independent compiled loops run together
+    take 1.8x the time of one (the vCPUs share a core), so chunks cost more than they gain
+    there (a diagnosis 3.9 s serial, 4.4 s on two threads, 2026-12-21).
+    """
     wanted = os.environ.get('MKM_THREADS', '').strip()
-    if wanted:
-        return max(1, int(wanted))
-    try:
-        return max(1, len(os.sched_getaffinity(0)))
-    except AttributeError:  # pragma: no cover - not on Linux
-        return max(1, os.cpu_count() or 1)
+    return max(1, int(wanted)) if wanted else 1
 
 
 _POOL = []
