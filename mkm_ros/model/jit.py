@@ -66,10 +66,12 @@ def first_class(kernel, signature):
     """Return a kernel compiled for ``signature`` as numba's first-class function object.
 
     Its address is looked up once; passing the dispatcher itself costs numba a look-up of its
-    compile result in Python at every call.
+    compile result in Python at every call. A kernel not compiled for ``signature`` is
+    returned as it is (numba then types it at every call).
     """
     from numba.core.types.function_type import CompileResultWAP
-    return CompileResultWAP(kernel.overloads[signature.args])
+    compiled = getattr(kernel, 'overloads', {}).get(signature.args)
+    return kernel if compiled is None else CompileResultWAP(compiled)
 
 
 def types():
