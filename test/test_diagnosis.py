@@ -21,6 +21,7 @@ from mkm_ros.diagnosis.floor import measure_floor
 from mkm_ros.diagnosis.flow import too_short, uniform_chain
 from mkm_ros.errors import InputError
 from mkm_ros.fitting.problem import build_problem
+from mkm_ros.model import jit
 from mkm_ros.model.chain import Chain, single_kelvin
 from mkm_ros.model.extended import ExtendedChain, LawContext
 from mkm_ros.model.simulate import Scenario, simulate, simulate_stepping
@@ -240,6 +241,19 @@ def test_structural_mode_is_a_base_excited_oscillator():
     assert abs(gain - np.sqrt(1 + (2 * 0.05) ** 2) / (2 * 0.05)) < 0.2  # resonance 1/(2 zeta)
 
 
+def test_structural_mode_kernel_gives_the_numpy_bits():
+    rng = np.random.default_rng(2)
+    accel = rng.standard_normal((5, 3000)) * 300.0
+    freq, zeta = rng.uniform(15.0, 40.0, 5), rng.uniform(0.02, 0.7, 5)
+    fast = oscillator_response(accel, 1e-4, freq, zeta)
+    before = jit.use_compiled(False)
+    try:
+        ref = oscillator_response(accel, 1e-4, freq, zeta)
+    finally:
+        jit.use_compiled(before)
+    assert np.array_equal(fast, ref)
+
+
 def test_laws_stay_bounded_on_stiff_light_elements():
     problem = bundled_problem()
     x = np.concatenate([np.full(6, 1.0e8), np.full(6, 1.0e6)])  # the bounds' stiff corner
@@ -424,3 +438,21 @@ def test_the_bundled_verdict_is_stable_under_small_perturbations_and_seeds():
         assert d.final.error <= d.reference.error + 1e-9  # extended models nest the chain
         assert d.floor.source == 'redundant_sensors' and d.anchor is not None
     assert len(set(map(str, runs))) == 1, runs
+
+
+def test_discovered_law_kernel_gives_the_numpy_bits():
+    from mkm_ros.diagnosis.discovery import DiscoveredLawKernel
+    if not jit.compiled():
+        pytest.skip('numba not in use')
+    rng = np.random.default_rng(6)
+    state = np.column_stack([np.zeros(5), np.full(5, 0.6), rng.standard_normal((5, 11)) * 1e4,
+                             np.full(5, 1.3)])
+    states, outs, params = [state, state.copy()], [np.zeros((5, 7)), np.zeros((5, 7))], \
+        rng.uniform(0.0, 2.0, (5, 1))
+    for _ in range(4):
+        x, v = 0.5 * rng.standard_normal((5, 7)), 10.0 * rng.standard_normal((5, 7))
+        for fn, st, out in zip((DiscoveredLawKernel.force, DiscoveredLawKernel.kernel), states,
+                               outs):
+            fn(0.0, 1e-4, x, v, x[:, :-1] - x[:, 1:], v[:, :-1] - v[:, 1:], np.ones((5, 6)),
+               np.ones((5, 6)), params, st, np.zeros((5, 6)), out)
+        assert np.array_equal(outs[0], outs[1]) and np.array_equal(states[0], states[1])

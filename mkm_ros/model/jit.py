@@ -57,6 +57,23 @@ def njit(*args, **kw):
     return _numba.njit(*args, **kw)
 
 
+def typeof(value):
+    """Return numba's type of a Python value (numba must be installed)."""
+    return _numba.typeof(value)
+
+
+def first_class(kernel, signature):
+    """Return a kernel compiled for ``signature`` as numba's first-class function object.
+
+    Its address is looked up once; passing the dispatcher itself costs numba a look-up of its
+    compile result in Python at every call. A kernel not compiled for ``signature`` is
+    returned as it is (numba then types it at every call).
+    """
+    from numba.core.types.function_type import CompileResultWAP
+    compiled = getattr(kernel, 'overloads', {}).get(signature.args)
+    return kernel if compiled is None else CompileResultWAP(compiled)
+
+
 def types():
     """Return numba's types module (None without numba)."""
     return None if _numba is None else _numba.types
