@@ -16,7 +16,6 @@ from dataclasses import dataclass
 from typing import Callable
 
 import numpy as np
-from scipy.optimize import least_squares
 
 from mkm_ros.errors import InputError
 from mkm_ros.fitting.space import SearchSpace
@@ -159,6 +158,7 @@ def least_squares_polish(residuals: Callable[[np.ndarray], np.ndarray], space: S
     vectors whose norm is the error (``Objective.residuals``; unstable sets must come back
     large and finite). Dimensions with lower == upper stay fixed.
     """
+    from scipy.optimize import least_squares  # imported at the first polish: 0.7 s of start-up
     starts = np.atleast_2d(np.asarray(starts, float))
     lo_all, hi_all = space.lo, space.hi
     free = hi_all - lo_all > 0

@@ -7,8 +7,6 @@ rebounds; crush is positive. Time t = 0 at first contact; samples with t < 0 are
 from dataclasses import asdict, dataclass
 
 import numpy as np
-from scipy.integrate import cumulative_trapezoid
-from scipy.optimize import brentq
 
 from mkm_ros.errors import InputError
 from mkm_ros.units import G0
@@ -48,6 +46,7 @@ def pulse_metrics(t_s, accel_mps2, v0_mps, deformation_m=None):
     then wherever round-off or noise puts the maximum on it. OLC: see ``olc_mps2``; the
     record must last until the occupant has matched the vehicle's speed (InputError if not).
     """
+    from scipy.integrate import cumulative_trapezoid  # at the first use: start-up stays short
     t, a, v0, dfm = _checked(t_s, accel_mps2, v0_mps, deformation_m)
     with np.errstate(over='ignore', invalid='ignore'):
         v = v0 + cumulative_trapezoid(a, t, initial=0.0)
@@ -115,6 +114,7 @@ def olc_mps2(t, v, x, v0):
         xc = xv[k - 1] + f * (xv[k] - xv[k - 1])
         return v0 * (t1 - t[0]) + v0 * tc - 0.5 * acc * tc ** 2 - xc, True
 
+    from scipy.optimize import brentq  # at the first use: scipy.optimize takes 0.7 s to import
     hi = v0 / (tt[-1] - t1)  # first guess: occupant at rest by the end of the record
     with np.errstate(over='ignore', invalid='ignore'):
         for _ in range(200):  # stronger deceleration: less relative travel
