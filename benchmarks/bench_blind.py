@@ -40,11 +40,6 @@ from mkm_ros.cli.main import main as mkm  # noqa: E402
 TARGET_RIGHT = 0.90
 
 
-PERTURBATIONS = (('v0 +0.1 %', 'impact_speed_mps', 1.001, []),
-                 ('mass -0.1 %', 'test_mass_kg', 0.999, []),
-                 ('PSO seed 2', None, 1.0, ['--set', 'pso.seed=2']))
-
-
 def diagnose(csv: Path, out: Path, extra=()) -> tuple[dict | None, int]:
     """``mkm diagnose`` in-process, quiet: (its JSON or None, exit code)."""
     out.unlink(missing_ok=True)  # never read a JSON an earlier run left
@@ -65,15 +60,10 @@ def perturbed(case, seed: int, csv: Path, folder: Path, said: str) -> list[str]:
     """Re-diagnose with v0, the mass or the PSO seed changed; the variants whose verdict differs.
 
     Issue 10: perturbing v0 or the mass by 0.1 % or changing the seed must not change the
-    identified effect. The metadata line of the CSV is rewritten for v0 and the mass.
+    identified effect (test/blind/acquire.py's PERTURBATIONS).
     """
     flips = []
-    for label, key, factor, extra in PERTURBATIONS:
-        path = csv
-        if key is not None:
-            path = folder / f'{case.name}_{seed}_{key}.csv'
-            acquire.with_metadata(csv, path, key, factor)
-        tag = key or 'pso_seed'
+    for label, tag, path, extra in acquire.perturbations(csv, folder):
         got = verdict(diagnose(path, folder / f'{case.name}_{seed}_{tag}.json', extra)[0])
         if got != said:
             flips.append(f'{label}: {got}')

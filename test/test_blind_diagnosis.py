@@ -66,7 +66,7 @@ def test_blind_case_gets_its_verdict(case, tmp_path, capsys):
 # issue 10: the verdict must not change with v0 +0.1 %, the mass -0.1 % or another PSO seed.
 # Checked on six cases the method gets right at the CI seed: a null, three library effects, two
 # outside cases (all 19 cost 4x the suite's blind time: benchmarks/bench_blind.py --perturb runs
-# them); marked where a perturbation changes it at seed 1 (bench_blind --perturb: 14 of 19 stay)
+# them); marked where a perturbation changes it at seed 1 (bench_blind --perturb: 15 of 19 stay)
 PERTURBED = ('null_6m_14ms_g', 'plastic_9m_g', 'trigger_early_5m', 'engine_wall_7m',
              'power_law_4m', 'floor_pan_mode_6m')
 FRAGILE_AT_CI_SEED = {
@@ -99,14 +99,9 @@ def test_blind_verdict_survives_small_perturbations(name, tmp_path, capsys):
     cases.generate(case, SEED, csv)
     base = _verdict(csv, tmp_path / 'base.json')
     changed = {}
-    for label, key, factor in (('v0 +0.1 %', 'impact_speed_mps', 1.001),
-                               ('mass -0.1 %', 'test_mass_kg', 0.999)):
-        acquire.with_metadata(csv, tmp_path / f'{key}.csv', key, factor)
-        got = _verdict(tmp_path / f'{key}.csv', tmp_path / f'{key}.json')
+    for label, tag, path, extra in acquire.perturbations(csv, tmp_path):
+        got = _verdict(path, tmp_path / f'{tag}.json', extra)
         if got != base:
             changed[label] = got
-    got = _verdict(csv, tmp_path / 'seed.json', ['--set', 'pso.seed=2'])
-    if got != base:
-        changed['PSO seed 2'] = got
     capsys.readouterr()
     assert not changed, f'{name} at seed {SEED}: {base} changes: {changed}'

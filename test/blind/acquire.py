@@ -10,6 +10,7 @@ this file's own choice) like the CFC 60 class a lab would state in the file's me
 from __future__ import annotations
 
 from dataclasses import dataclass
+from pathlib import Path
 
 import numpy as np
 from scipy import signal
@@ -139,3 +140,23 @@ def with_metadata(src, dst, key: str, factor: float) -> None:
         lines[i] = f'# {key}: {float(lines[i].split(":", 1)[1]) * factor:.6f}'
     with open(dst, 'w', encoding='utf-8') as f:
         f.write('\n'.join(lines) + '\n')
+
+
+# issue 10's stability check: (label, metadata key or None, factor, extra mkm arguments)
+PERTURBATIONS = (('v0 +0.1 %', 'impact_speed_mps', 1.001, ()),
+                 ('mass -0.1 %', 'test_mass_kg', 0.999, ()),
+                 ('PSO seed 2', None, 1.0, ('--set', 'pso.seed=2')))
+
+
+def perturbations(csv, folder):
+    """Yield (label, tag, CSV, extra mkm arguments) of each of PERTURBATIONS of ``csv``.
+
+    The v0 and mass variants are copies written into ``folder`` (``<stem>_<key>.csv``); the
+    seed variant diagnoses ``csv`` itself with other arguments.
+    """
+    for label, key, factor, extra in PERTURBATIONS:
+        path = csv
+        if key is not None:
+            path = Path(folder) / f'{Path(csv).stem}_{key}.csv'
+            with_metadata(csv, path, key, factor)
+        yield label, key or 'pso_seed', path, list(extra)
