@@ -162,3 +162,14 @@ def test_history_force_without_laws_on_both_paths():
     finally:
         jit.use_compiled(before)
     assert np.abs(fast.a - ref.a).max() <= 1e-9 * np.abs(ref.a).max()
+
+
+@pytest.mark.parametrize('value', ['abc', '0', '-2', '1.5'])
+def test_a_bad_thread_count_is_one_clear_input_error(value, monkeypatch):
+    from mkm_ros.errors import InputError
+    from mkm_ros.model import stepping_kernel
+    monkeypatch.setenv('MKM_THREADS', value)
+    with pytest.raises(InputError, match='MKM_THREADS'):
+        stepping_kernel.threads()
+    monkeypatch.setenv('MKM_THREADS', '2')
+    assert stepping_kernel.threads() == 2

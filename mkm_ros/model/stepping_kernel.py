@@ -16,6 +16,7 @@ from concurrent.futures import ThreadPoolExecutor
 
 import numpy as np
 
+from mkm_ros.errors import InputError
 from mkm_ros.model import jit
 from mkm_ros.model.jit import njit
 from mkm_ros.model.lanes import LANES, expm_levels, mat_vec, padded
@@ -72,7 +73,12 @@ def threads() -> int:
     there (a diagnosis 3.9 s serial, 4.4 s on two threads, 2026-12-21).
     """
     wanted = os.environ.get('MKM_THREADS', '').strip()
-    return max(1, int(wanted)) if wanted else 1
+    if not wanted:
+        return 1
+    if not wanted.isdigit() or int(wanted) < 1:
+        raise InputError(f'MKM_THREADS: {wanted!r} is not a whole number of threads >= 1 '
+                         '(unset it for one thread)')
+    return int(wanted)
 
 
 _POOL = []
