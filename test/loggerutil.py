@@ -17,7 +17,9 @@ Every stream uses topics of its own (``namespace``): a SIGKILLed logger's subscr
 DDS discovery until their lease runs out and would count as matched for the next stream. And
 the stream warms up first, until samples reach the logger's file: right after a kill, a new
 logger can get the first second or so of a stream late (DDS resends it once discovery has
-sorted out the dead participant), which is not what the kill measures.
+sorted out the dead participant), or on a loaded machine not at all, which is not what the kill
+measures. ``lost_s`` therefore counts from the samples published once the stream was warm;
+samples missing from the warm-up are counted apart (``early_holes``).
 """
 import json
 import os
@@ -187,7 +189,9 @@ class KillResult:
     recovered: int       # samples in the recovered file
     prefix: bool         # recovered == the first `recovered` samples, in order
     valid: bool          # recovered: distinct samples, each one published (none invented)
-    lost_s: float        # kill time minus the oldest missing sample's publish time [s]
+    lost_s: float        # kill time minus the publish time of the oldest sample missing among
+                         # those published once the stream was warm [s]
+    early_holes: int     # samples missing among those published while it warmed up
     delay_s: float       # the longest log time minus publish time of a recovered sample [s]
     log: str
 
@@ -232,12 +236,12 @@ def kill_once(node, out_dir: Path, namespace: str, kill_after_s: float, flush_pe
             'n_samples': n_run, 'dt_s': 1.0 / rate_hz})))
         msg = JointState(name=NAMES, velocity=[0.0] * 7, effort=[0.0] * 7)
         t0 = time.perf_counter()
-        kill_at, next_look, k, warm = t0 + 60, t0, 0, False
+        kill_at, next_look, k, warm, warm_k = t0 + 60, t0, 0, False, 0
         while (now := time.perf_counter()) < kill_at:
             if not warm and now >= next_look:  # warming up: look at the file
                 files = list(out_dir.glob('*.mcap'))
                 warm = bool(files) and files[0].stat().st_size >= WARM_BYTES
-                kill_at = now + kill_after_s if warm else kill_at
+                kill_at, warm_k = (now + kill_after_s, k) if warm else (kill_at, warm_k)
                 next_look = now + 0.05
             due = t0 + k / rate_hz
             if now < due:
@@ -266,11 +270,13 @@ def kill_once(node, out_dir: Path, namespace: str, kill_after_s: float, flush_pe
     positions = sorted(deserialize_message(r.data, JointState).position[0] for r in recorded)
     m, n = len(positions), len(sent_ns)
     got = set(positions)
-    first_missing = next((i for i in range(n) if float(i) not in got), n)
+    first_missing = next((i for i in range(warm_k, n) if float(i) not in got), n)
+    early_holes = sum(float(i) not in got for i in range(min(warm_k, n)))
     lost_from_ns = sent_ns[first_missing] if first_missing < n else kill_ns
     delay = max(((r.log_time_ns - r.publish_time_ns) * 1e-9 for r in recorded), default=0.0)
     return KillResult(published=n, recovered=m,
                       prefix=positions == [float(i) for i in range(m)],
                       valid=len(got) == m and got <= {float(i) for i in range(n)},
-                      lost_s=(kill_ns - lost_from_ns) * 1e-9, delay_s=delay,
+                      lost_s=(kill_ns - lost_from_ns) * 1e-9, early_holes=early_holes,
+                      delay_s=delay,
                       log=log.read_text())

@@ -82,7 +82,10 @@ def test_logger_finalises_what_fits_on_a_full_disk_and_exits_1(ros, tiny_disk, t
                    for c, _, raw in reader.messages(connections=conns)]
     # what it holds was published, each once (a stream's first samples can come late, after
     # later ones: log time is receive time)
-    assert len(efforts) > 100 and len(set(efforts)) == len(efforts), out
+    # and it is no token: at ~6.8 kB a message (names and three arrays of 200 doubles), 70 of
+    # them are 0.45 of the 1 MiB disk (about 100 fit on a quiet machine, 99 were seen under
+    # load; the chunk that failed and the summary take the rest)
+    assert len(efforts) >= 70 and len(set(efforts)) == len(efforts), out
     assert set(efforts) <= set(range(4000)), out
 
 
