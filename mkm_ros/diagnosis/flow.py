@@ -11,11 +11,16 @@
    unless one of the library's is accepted all the same (step 4): a floor measured on a few
    pre-trigger samples tests with little power, a named effect against the chain with more.
 3. Candidates: every library effect is fitted in the chain from its starts (the reference with
-   the effect off and at its probes, the uniform chain at its first probe), all at once. An
-   extended model that nothing moves beyond the effect switched off *is* the reference: every
-   extended model nests the linear chain and never ends worse than it.
-4. Judge (diagnosis.judge): gain, BIC on N_eff, held-out signals; ambiguity; a second effect
-   must beat the single refitted with the same effort (``pairs``).
+   the effect off and at its probes, the uniform chain at its first probe), all at once, after
+   a local swarm around those starts and a wide swarm over the whole box (EXPLORE moves: from
+   a degenerate reference, parameters on their bounds, an effect's basin can lie far from
+   every start). An extended model that nothing moves beyond the effect switched off *is* the
+   reference: every extended model nests the linear chain and never ends worse than it.
+4. Judge (diagnosis.judge): gain, BIC on N_eff, held-out signals. Singles that contest the
+   choice (BIC within CONTESTED x AMBIGUOUS_BIC of the best) are refitted once more each with
+   the same effort; then the lowest BIC is chosen, ambiguous if another is within
+   AMBIGUOUS_BIC. A second effect must beat the single refitted with the same effort
+   (``pairs``).
 5. Discovery (diagnosis.discovery): when no effect is accepted and the residual is above the
    floor, a sparse force law fitted to the data's own force-crush curve, judged the same way.
 6. Verdict (diagnosis.judge.verdict), with the single-mass bilinear anchor beside it.
@@ -31,7 +36,7 @@ from mkm_ros.diagnosis import residual as res
 from mkm_ros.diagnosis.discovery import DiscoveredLaw, discover
 from mkm_ros.diagnosis.effects import library
 from mkm_ros.diagnosis.floor import measure_floor
-from mkm_ros.diagnosis.judge import MIN_GAIN, compare, judge, verdict
+from mkm_ros.diagnosis.judge import AMBIGUOUS_BIC, compare, judge, verdict
 from mkm_ros.diagnosis.model import (DEFAULT_SUBSTEPS, ExtendedModel, body_curve, data_cfc,
                                      simulate_models)
 from mkm_ros.diagnosis.refit import refit, swarm_starts
@@ -46,6 +51,8 @@ PULSE_LEVEL = 0.10  # the pulse lasts while the smoothed |a| is above 10 % of it
 # test) averages down over ~8 of its 2.5 ms correlation lengths, a 60-150 ms pulse does not
 PULSE_SMOOTH_S = 0.020
 UNIFORM_ZETA = 0.1  # damping ratio of the uniform chain start (structural damping)
+EXPLORE = 40  # moves of each candidate's wide swarm (diagnosis.refit.swarm_starts)
+CONTESTED = 2.0  # singles within this many AMBIGUOUS_BIC of the best are refitted (_settle)
 PAIRS = 2  # the best accepted single is paired with this many runners-up
 
 
@@ -98,6 +105,7 @@ def run_diagnosis(problem, *, effects=None, substeps: int = DEFAULT_SUBSTEPS, ba
         _nest(cand, reference)
         cand.gain, cand.delta_bic = compare(cand, reference, n_eff)
         cand.qualified, cand.reasons = judge(cand, reference, n_eff, before)
+    _settle(singles, reference, n_eff, before, progress)
     clock['candidates_s'] = time.perf_counter() - t0
 
     t0 = time.perf_counter()
@@ -353,7 +361,8 @@ def _fit_singles(linear, reference: Candidate, effects, scales, progress,
             rows.append(mdl.vector(from_anchor, {e.name: first}))
         models.append(mdl)
         starts.append(np.array(rows))
-    starts = swarm_starts(models, starts, linear.problem.pso.seed, progress, 'candidates (swarm)')
+    starts = swarm_starts(models, starts, linear.problem.pso.seed, progress, 'candidates (swarm)',
+                          explore=EXPLORE)
     fits = refit(models, starts, progress=progress, label='candidates')
     return _make(models, [x for x, _ in fits])
 
@@ -377,22 +386,51 @@ def _nest(cand: Candidate, reference: Candidate) -> None:
             cand.held_scale = reference.held_scale
 
 
-def _choose(singles) -> tuple[Candidate | None, list[Candidate]]:
-    """Return the best qualified single, unless it is ambiguous.
+def _settle(singles, reference, n_eff: float, before, progress) -> None:
+    """Refit the contested qualified singles further before one is chosen between them.
 
-    The best qualified single, unless another explains the residual as well (ambiguous).
+    Qualified singles whose BIC lies within CONTESTED x AMBIGUOUS_BIC of the best one's are
+    each refitted once more with the same effort (a local swarm around each, then the LM), so
+    the choice and the ambiguity compare optima and not how far each search happened to get;
+    a refit that ends better replaces its single (rejudged).
     """
-    qualified = sorted((c for c in singles if c.qualified), key=lambda c: c.error)
+    qualified = [c for c in singles if c.qualified]
+    if len(qualified) < 2:
+        return
+    best = min(c.delta_bic for c in qualified)
+    contested = [c for c in qualified if c.delta_bic - best < CONTESTED * AMBIGUOUS_BIC]
+    if len(contested) < 2:
+        return
+    models = [c.model for c in contested]
+    starts = swarm_starts(models, [np.array([c.x]) for c in contested],
+                          reference.model.problem.pso.seed, progress, 'contested (swarm)')
+    fitted = _make(models, [x for x, _ in refit(models, starts, progress=progress,
+                                                label='contested')])
+    for old, new in zip(contested, fitted):
+        if new.error < old.error:
+            new.gain, new.delta_bic = compare(new, reference, n_eff)
+            new.qualified, new.reasons = judge(new, reference, n_eff, before)
+            new.reasons.append('refitted further: it contested the choice')
+            singles[singles.index(old)] = new
+
+
+def _choose(singles) -> tuple[Candidate | None, list[Candidate]]:
+    """Return the qualified single of lowest BIC, unless it is ambiguous.
+
+    The qualified single of lowest BIC on N_eff, unless another's BIC is within AMBIGUOUS_BIC
+    of it: the data then cannot tell them apart (ambiguous).
+    """
+    qualified = sorted((c for c in singles if c.qualified), key=lambda c: c.delta_bic)
     if not qualified:
         return None, []
     chosen = qualified[0]
-    rivals = [c for c in qualified[1:] if c.error * (1.0 - MIN_GAIN) <= chosen.error]
+    rivals = [c for c in qualified[1:] if c.delta_bic - chosen.delta_bic < AMBIGUOUS_BIC]
     if not rivals:
         return chosen, []
     group = [chosen] + rivals
     for c in group:
         c.reasons.append('explains the residual about as well as ' + ', '.join(
-            o.name for o in group if o is not c) + f' (errors within {100 * MIN_GAIN:.0f} %): '
+            o.name for o in group if o is not c) + f' (BIC within {AMBIGUOUS_BIC:g}): '
             'the data cannot tell them apart')
     return None, group
 

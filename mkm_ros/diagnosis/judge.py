@@ -15,7 +15,9 @@ single refitted with the same effort) only if all hold:
   it) gets no worse than HELD_OUT_TOLERANCE of its data RMS: the same normalisation as the
   multi-signal objective (fitting.objective), so the tolerance does not shrink or grow with how
   badly the linear chain happens to fit it.
-Two accepted candidates within MIN_GAIN of each other are ambiguous and neither is accepted.
+Of the accepted candidates the one with the lowest BIC is chosen; another within AMBIGUOUS_BIC
+of it (6: less than "strong" evidence on the same scale, i.e. about 5 % of RMSE at N_eff 55
+and equal parameter counts) makes the choice ambiguous, and neither is accepted.
 A reference at the floor with a white residual is ``none_needed`` only when no effect is
 accepted by these rules either (the floor's own test has little power on a short pre-trigger).
 """
@@ -27,6 +29,7 @@ from mkm_ros.fitting.space import ON_BOUND_FRACTION
 
 MIN_GAIN = 0.10
 MAX_DELTA_BIC = -10.0
+AMBIGUOUS_BIC = 6.0
 HELD_OUT_TOLERANCE = 0.10  # a held-out RMSE may grow by 10 % of the signal's data RMS
 
 
@@ -125,7 +128,7 @@ def verdict(before, after, extended, singles, reference, ambiguous, floor,
             'The residual is explained, but not uniquely: ' + ', '.join(
                 f'{c.name} ({c.error:.2f} m/s², {-100 * c.gain:+.1f} %)' for c in ambiguous) +
             f' against {reference.error:.2f} m/s² of the linear chain fit the data about '
-            f'equally well (within {100 * MIN_GAIN:.0f} %), so none is accepted.' + note)
+            f'equally well (BIC within {AMBIGUOUS_BIC:g}), so none is accepted.' + note)
     if extended is None:
         if floor.value_mps2 is not None and not before.structured:
             return 'none_needed', (
