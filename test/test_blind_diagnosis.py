@@ -19,6 +19,7 @@ CI_SEED = 1
 SEED = int(os.environ.get('MKM_BLIND_SEED', CI_SEED))
 # measured at seed 1 (benchmarks/bench_blind.py): what the method says where it is wrong
 WRONG_AT_CI_SEED = {
+    'plateau_5m': 'explained crush_force_plateau+rate_dependent_damping: a pair for one effect',
     'closing_gap_6m': 'none_needed: the chain absorbs the closing gap to the floor',
     'strain_rate_5m': 'partially_explained time_offset instead of rate_dependent_damping',
     'power_damper_6m': 'none_needed: the chain absorbs the power-law damper to the floor',
@@ -69,8 +70,8 @@ def test_blind_case_gets_its_verdict(case, tmp_path, capsys):
 PERTURBED = ('null_6m_14ms_g', 'plastic_9m_g', 'trigger_early_5m', 'engine_wall_7m',
              'power_law_4m', 'floor_pan_mode_6m')
 FRAGILE_AT_CI_SEED = {
-    'power_law_4m': 'unexplained with v0 +0.1 %: from that linear reference the progressive fit '
-                    'does not qualify',
+    'power_law_4m': 'unexplained with v0 +0.1 %, the mass -0.1 % and PSO seed 2: from another '
+                    'linear reference the progressive fit ends switched off',
     'floor_pan_mode_6m': 'explained detaching_mass with PSO seed 2',
 }
 

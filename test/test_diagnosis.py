@@ -437,11 +437,7 @@ def test_the_bundled_verdict_is_stable_under_small_perturbations_and_seeds():
         assert d.reference.error <= d.baseline.error + 1e-9  # the "before" is the best linear
         assert d.final.error <= d.reference.error + 1e-9  # extended models nest the chain
         assert d.floor.source == 'redundant_sensors' and d.anchor is not None
-    # the verdict and the effect identified first stay; a second effect may come and go: on
-    # this test plastic_unloading beside second_load_path sits on the pair rule's threshold
-    # (BIC -9.8 to -10.3 against the single across these runs, -10 needed)
-    assert len({(status, tuple(effects[:1])) for status, effects in runs}) == 1, runs
-    assert all(status != 'ambiguous' and effects for status, effects in runs), runs
+    assert len(set(map(str, runs))) == 1, runs
 
 
 def test_the_choice_is_the_lowest_bic_and_ambiguous_only_within_ambiguous_bic():
@@ -462,21 +458,35 @@ def test_the_choice_is_the_lowest_bic_and_ambiguous_only_within_ambiguous_bic():
     assert _choose([single('x', -80.0, 1.0, qualified=False)]) == (None, [])
 
 
-def test_the_wide_swarm_finds_a_basin_far_from_every_start():
-    """From a chain of dampers on the lower bounds the local swarm stays near it; the wide
-    swarm, drawn over the whole box, returns a chain many times better, first among the starts."""
-    from mkm_ros.diagnosis.model import ExtendedModel, simulate_models
-    from mkm_ros.diagnosis.refit import swarm_starts
-    problem = build_problem(load_settings(default_config_path(), {}), load_acd())
-    linear = ExtendedModel(problem, ())
-    start = np.array([linear.lower])
-    local = swarm_starts([linear], [start], 1)[0]
-    wide = swarm_starts([linear], [start], 1, explore=20)[0]
-    assert local.shape[0] == 2 and wide.shape[0] == 3 and np.array_equal(wide[-1], start[0])
+def test_contested_singles_are_refitted_and_only_a_better_refit_replaces_one(monkeypatch):
+    from mkm_ros.diagnosis import flow
 
-    def errors(x):
-        return problem.score(simulate_models([linear], [x])[0])
-    assert errors(wide[:2]).min() < 0.5 * errors(local[:1])[0]
+    def single(name, dbic, error, qualified=True):
+        return SimpleNamespace(name=name, delta_bic=dbic, error=error, qualified=qualified,
+                               reasons=[], model=name, x=np.zeros(2))
+
+    a, b = single('a', -40.0, 10.0), single('b', -35.0, 10.5)
+    far, off = single('far', -40.0 + 2 * flow.AMBIGUOUS_BIC * flow.CONTESTED, 12.0), \
+        single('off', -80.0, 1.0, qualified=False)
+    singles = [a, b, far, off]
+    refitted = {'a': single('a', 0.0, 11.0), 'b': single('b', 0.0, 9.0)}
+    seen = []
+    monkeypatch.setattr(flow, 'swarm_starts', lambda models, starts, *_, **__: starts)
+    monkeypatch.setattr(flow, 'refit', lambda models, starts, **_: (
+        seen.append(list(models)) or [(s[0], 0.0) for s in starts]))
+    monkeypatch.setattr(flow, '_make', lambda models, xs: [refitted[m] for m in models])
+    monkeypatch.setattr(flow, 'compare', lambda cand, ref, n: (0.5, -50.0))
+    monkeypatch.setattr(flow, 'judge', lambda cand, ref, n, before=None: (True, ['ok']))
+    ref = SimpleNamespace(model=SimpleNamespace(problem=SimpleNamespace(
+        pso=SimpleNamespace(seed=1))))
+    flow._settle(singles, ref, 55.0, None, None)
+    assert seen == [['a', 'b']]  # the far one and the unqualified one are not refitted
+    assert singles[0] is a and singles[2] is far and singles[3] is off  # a's refit was worse
+    assert singles[1] is refitted['b'] and singles[1].delta_bic == -50.0
+    assert singles[1].reasons[-1] == 'refitted further: it contested the choice'
+    seen.clear()
+    flow._settle([a, far], ref, 55.0, None, None)  # nobody contests a: nothing refitted
+    assert seen == []
 
 
 def test_discovered_law_kernel_gives_the_numpy_bits():

@@ -11,11 +11,9 @@
    unless one of the library's is accepted all the same (step 4): a floor measured on a few
    pre-trigger samples tests with little power, a named effect against the chain with more.
 3. Candidates: every library effect is fitted in the chain from its starts (the reference with
-   the effect off and at its probes, the uniform chain at its first probe), all at once, after
-   a local swarm around those starts and a wide swarm over the whole box (EXPLORE moves: from
-   a degenerate reference, parameters on their bounds, an effect's basin can lie far from
-   every start). An extended model that nothing moves beyond the effect switched off *is* the
-   reference: every extended model nests the linear chain and never ends worse than it.
+   the effect off and at its probes, the uniform chain at its first probe), all at once. An
+   extended model that nothing moves beyond the effect switched off *is* the reference: every
+   extended model nests the linear chain and never ends worse than it.
 4. Judge (diagnosis.judge): gain, BIC on N_eff, held-out signals. Singles that contest the
    choice (BIC within CONTESTED x AMBIGUOUS_BIC of the best) are refitted once more each with
    the same effort; then the lowest BIC is chosen, ambiguous if another is within
@@ -51,7 +49,6 @@ PULSE_LEVEL = 0.10  # the pulse lasts while the smoothed |a| is above 10 % of it
 # test) averages down over ~8 of its 2.5 ms correlation lengths, a 60-150 ms pulse does not
 PULSE_SMOOTH_S = 0.020
 UNIFORM_ZETA = 0.1  # damping ratio of the uniform chain start (structural damping)
-EXPLORE = 40  # moves of each candidate's wide swarm (diagnosis.refit.swarm_starts)
 CONTESTED = 2.0  # singles within this many AMBIGUOUS_BIC of the best are refitted (_settle)
 PAIRS = 2  # the best accepted single is paired with this many runners-up
 
@@ -361,8 +358,7 @@ def _fit_singles(linear, reference: Candidate, effects, scales, progress,
             rows.append(mdl.vector(from_anchor, {e.name: first}))
         models.append(mdl)
         starts.append(np.array(rows))
-    starts = swarm_starts(models, starts, linear.problem.pso.seed, progress, 'candidates (swarm)',
-                          explore=EXPLORE)
+    starts = swarm_starts(models, starts, linear.problem.pso.seed, progress, 'candidates (swarm)')
     fits = refit(models, starts, progress=progress, label='candidates')
     return _make(models, [x for x, _ in fits])
 

@@ -20,7 +20,7 @@ from typing import Callable
 
 import numpy as np
 
-from mkm_ros.diagnosis.model import ExtendedModel, simulate_models
+from mkm_ros.diagnosis.model import simulate_models
 from mkm_ros.fitting.pso import PsoOptions, Swarm
 
 ITERATIONS = 24
@@ -31,8 +31,6 @@ LAMBDAS = (1e-2, 1e-1, 1.0, 10.0)  # trial dampings per iteration, times the cur
 DIFF_STEP = 1e-3  # forward-difference step, fraction of each search range
 SWARM = 16  # particles of the local swarm of each model before its LM ...
 SWARM_ITERATIONS = 12  # ... and its moves (Clerc-Kennedy constriction: a swarm that settles)
-GLOBAL_SWARM = 24  # particles of the wide swarm (swarm_starts' explore) ...
-EXPLORE_SUBSTEPS = 1  # ... and its stepping substeps: it looks for basins, the LM refines them
 SPREAD = 0.3  # decades (k, c) or fraction of the range (others) of the scatter around a start
 
 
@@ -161,56 +159,29 @@ def _scatter(model, rows: np.ndarray, count: int, rng) -> np.ndarray:
 
 
 def swarm_starts(models, starts, seed: int | None, progress: Callable | None = None,
-                 label: str = 'swarm', explore: int = 0, local: bool = True) -> list[np.ndarray]:
-    """Run a short local PSO of every model around its starts, and optionally a wide one.
+                 label: str = 'swarm') -> list[np.ndarray]:
+    """Run a short local PSO of every model around its starts.
 
-    The local swarm (SWARM particles, SWARM_ITERATIONS moves) is scattered around the starts.
-    ``explore`` > 0 adds a second swarm per model drawn uniformly over its bounds
-    (GLOBAL_SWARM particles, ``explore`` moves, stepped with EXPLORE_SUBSTEPS): from a
-    degenerate linear chain (parameters on their bounds) an effect's basin can lie far from
-    every start, where only a swarm that searches the whole box finds it. ``local`` False
-    leaves the local swarm out. All swarms of one substep count move in one batch per move.
+    A short local PSO of every model around its starts, all swarms in one batch per move.
 
-    returns per model the LM starts: the swarms' bests first, then the starts themselves (a
-    swarm this short does not always reach the basin a start's own descent finds).
+    returns per model the LM starts: the swarm's best first, then the starts themselves (a swarm
+    this short does not always reach the basin a start's own descent finds).
     """
     problem = models[0].problem
     rng = np.random.default_rng(None if seed is None else seed + 7919)
-    swarms = []  # (model index, swarm)
-    for i, (m, rows) in enumerate(zip(models, starts) if local else ()):
+    swarms = []
+    for i, (m, rows) in enumerate(zip(models, starts)):
         opts = PsoOptions(particles=SWARM, iterations=SWARM_ITERATIONS, constriction=True,
                           seed=None if seed is None else seed + i, log_space=m.log_space)
-        swarms.append((i, Swarm(m.lower, m.upper, opts, names=m.names,
-                                x0=_scatter(m, np.atleast_2d(rows), SWARM, rng))))
-    coarse = [ExtendedModel(m.problem, m.effects, EXPLORE_SUBSTEPS, m.cfc)
-              for m in (models if explore > 0 else ())]
-    for i, m in enumerate(coarse):
-        opts = PsoOptions(particles=GLOBAL_SWARM, iterations=explore, constriction=True,
-                          seed=None if seed is None else seed + 104729 + i,
-                          log_space=m.log_space)
-        swarms.append((len(models) + i, Swarm(m.lower, m.upper, opts, names=m.names)))
-    if not swarms:
-        return [np.atleast_2d(rows) for rows in starts]
-    every = list(models) + coarse
-    moves = max(sw.options.iterations for _, sw in swarms)
-    while True:
-        live = [(i, sw) for i, sw in swarms if not sw.done]
-        if not live:
-            break
-        for batch in ([(i, sw) for i, sw in live if i < len(models)],
-                      [(i, sw) for i, sw in live if i >= len(models)]):
-            if batch:  # one batch per substep count
-                sims = simulate_models([every[i] for i, _ in batch],
-                                       [sw.ask() for _, sw in batch])
-                for (_, sw), sim in zip(batch, sims):
-                    sw.tell(problem.score(sim))
+        swarms.append(Swarm(m.lower, m.upper, opts, names=m.names,
+                            x0=_scatter(m, np.atleast_2d(rows), SWARM, rng)))
+    while not swarms[0].done:
+        sims = simulate_models(models, [sw.ask() for sw in swarms])
+        for sw, sim in zip(swarms, sims):
+            sw.tell(problem.score(sim))
         if progress is not None:
-            progress(label, max(sw.iteration for _, sw in live), moves)
-    out = []
-    for i, rows in enumerate(starts):
-        bests = [sw.best_x for j, sw in swarms if j % len(models) == i]
-        out.append(np.vstack(bests + [np.atleast_2d(rows)]))
-    return out
+            progress(label, swarms[0].iteration, SWARM_ITERATIONS)
+    return [np.vstack([sw.best_x[None], np.atleast_2d(rows)]) for sw, rows in zip(swarms, starts)]
 
 
 def refit(models, starts, *, iterations: int = ITERATIONS, prune=PRUNE,
