@@ -1,6 +1,7 @@
 """Logger durability as real processes: full disk, SIGKILL, the start-up race, two benches."""
 import json
 import os
+import re
 import signal
 import subprocess
 import time
@@ -73,6 +74,8 @@ def test_logger_finalises_what_fits_on_a_full_disk_and_exits_1(ros, tiny_disk, t
     assert code == 1, out
     errors = [line for line in out.splitlines() if 'ERROR' in line]
     assert len(errors) == 1 and 'No space left on device; finalised' in errors[0], out
+    said = re.search(r'with the (\d+) messages that fit', errors[0])
+    assert said, out
     assert 'Traceback' not in out, out
     files = list(tiny_disk.glob('*.mcap'))
     assert len(files) == 1 and not list(tiny_disk.glob('.*')), out
@@ -86,6 +89,7 @@ def test_logger_finalises_what_fits_on_a_full_disk_and_exits_1(ros, tiny_disk, t
     # them are 0.45 of the 1 MiB disk (about 100 fit on a quiet machine, 99 were seen under
     # load; the chunk that failed and the summary take the rest)
     assert len(efforts) >= 70 and len(set(efforts)) == len(efforts), out
+    assert sum(counts(files[0]).values()) == int(said.group(1)), out  # what it said it kept
     assert set(efforts) <= set(range(4000)), out
 
 
@@ -157,7 +161,9 @@ def test_the_logger_records_every_message_published_once_it_has_matched(ros, tmp
 def test_a_sigkilled_logger_loses_at_most_its_flush_period(ros, tmp_path):
     """SIGKILL in a loop, each time at another moment of a 1 kHz stream: `mkm recover` gets
     back samples that were published, each once (none invented), and every sample published
-    more than the flush period (0.05 s) plus the logger's delay before the kill: asserted here
+    after the stream's warm-up and more than the flush period (0.05 s) plus the logger's delay
+    before the kill (samples of the warm-up are the start-up race's, tested above; a loaded
+    machine was once seen to lose a few there, reported as early_holes): asserted here
     at 0.5 s, five times the 0.1 s goal, for loaded CI machines (a sample DDS still had in
     flight counts as lost from its publication on); benchmarks/bench_logger.py measures it."""
     node, _ = ros

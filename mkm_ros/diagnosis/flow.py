@@ -388,7 +388,9 @@ def _settle(singles, reference, n_eff: float, before, progress) -> None:
     Qualified singles whose BIC lies within CONTESTED x AMBIGUOUS_BIC of the best one's are
     each refitted once more with the same effort (a local swarm around each, then the LM), so
     the choice and the ambiguity compare optima and not how far each search happened to get;
-    a refit that ends better replaces its single (rejudged).
+    a refit that ends better replaces its single and is judged again: at its better fit it may
+    fail a rule (a parameter on a bound, the held-out signal worse) and drop out of the choice,
+    as every candidate is judged at the best fit found.
     """
     qualified = [c for c in singles if c.qualified]
     if len(qualified) < 2:
@@ -439,7 +441,9 @@ def _pairs(chosen: Candidate, singles, reference, n_eff: float, progress,
     (an effect may matter only beside another), next to ``chosen`` alone refitted with the same
     effort; a pair is kept only if it beats both that single and the other effect's single by
     the same rules. residuals: the analyses of the reference's residual and of the one
-    ``chosen`` leaves (where a second effect's signature must show).
+    ``chosen`` leaves (where a second effect's signature must show). Returns the accepted
+    model (the single, or the pair of lowest BIC that earns its place; None when the single,
+    refitted further, fails a rule there) and the pairs.
     """
     others = sorted((c for c in singles if c is not chosen and not c.switched_off
                      and c.gain > 0.01), key=lambda c: c.error)[:PAIRS]
@@ -468,12 +472,13 @@ def _pairs(chosen: Candidate, singles, reference, n_eff: float, progress,
         again.reasons.append('refitted with the effort of the pairs')
         singles[singles.index(chosen)] = again
         chosen = again
-    best = chosen
+    # judged at its best fit: a single that fails a rule there is not accepted, nor its pairs
+    best = chosen if chosen.qualified else None
     for pair, other in zip(pairs, others):
         ok_a, why_a = judge(pair, chosen, n_eff, residuals[1])
         ok_b, why_b = judge(pair, other, n_eff, residuals[1])
         pair.gain, pair.delta_bic = compare(pair, reference, n_eff)
         pair.qualified, pair.reasons = ok_a and ok_b, why_a + why_b
-        if pair.qualified and pair.error < best.error:
+        if best is not None and pair.qualified and pair.delta_bic < best.delta_bic:
             best = pair
     return best, pairs

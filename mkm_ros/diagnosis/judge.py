@@ -126,7 +126,8 @@ def verdict(before, after, extended, singles, reference, ambiguous, floor,
     if ambiguous:
         return 'ambiguous', (
             'The residual is explained, but not uniquely: ' + ', '.join(
-                f'{c.name} ({c.error:.2f} m/s², {-100 * c.gain:+.1f} %)' for c in ambiguous) +
+                f'{c.name} ({c.error:.2f} m/s², {-100 * c.gain:+.1f} %, BIC {c.delta_bic:+.1f})'
+                for c in ambiguous) +
             f' against {reference.error:.2f} m/s² of the linear chain fit the data about '
             f'equally well (BIC within {AMBIGUOUS_BIC:g}), so none is accepted.' + note)
     if extended is None:
