@@ -189,8 +189,9 @@ class KillResult:
     recovered: int       # samples in the recovered file
     prefix: bool         # recovered == the first `recovered` samples, in order
     valid: bool          # recovered: distinct samples, each one published (none invented)
-    lost_s: float        # kill time minus the publish time of the oldest sample missing among
-                         # those published once the stream was warm [s]
+    # kill time minus the publish time of the oldest sample missing among those published
+    # once the stream was warm [s]
+    lost_s: float
     early_holes: int     # samples missing among those published while it warmed up
     delay_s: float       # the longest log time minus publish time of a recovered sample [s]
     log: str

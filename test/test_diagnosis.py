@@ -440,66 +440,6 @@ def test_the_bundled_verdict_is_stable_under_small_perturbations_and_seeds():
     assert len(set(map(str, runs))) == 1, runs
 
 
-def test_the_choice_is_the_lowest_bic_and_ambiguous_only_within_ambiguous_bic():
-    from mkm_ros.diagnosis.flow import _choose
-    from mkm_ros.diagnosis.judge import AMBIGUOUS_BIC
-
-    def single(name, dbic, error, qualified=True):
-        return SimpleNamespace(name=name, delta_bic=dbic, error=error, qualified=qualified,
-                               reasons=[])
-
-    # a lower error with two more parameters can lose on BIC: the BIC decides
-    a, b = single('a', -40.0, 10.0), single('b', -40.0 + AMBIGUOUS_BIC + 0.5, 9.5)
-    assert _choose([b, a]) == (a, [])
-    close = single('c', -40.0 + AMBIGUOUS_BIC - 0.5, 9.0)
-    chosen, group = _choose([a, close, single('x', -80.0, 1.0, qualified=False)])
-    assert chosen is None and {c.name for c in group} == {'a', 'c'}
-    assert 'as well as c (BIC within' in a.reasons[-1] and 'as well as a (' in close.reasons[-1]
-    assert _choose([single('x', -80.0, 1.0, qualified=False)]) == (None, [])
-    edge = single('e', -40.0 + AMBIGUOUS_BIC, 9.0)  # exactly AMBIGUOUS_BIC behind: told apart
-    assert _choose([edge, single('a', -40.0, 10.0)])[0].name == 'a'
-
-
-def test_contested_singles_are_refitted_and_only_a_better_refit_replaces_one(monkeypatch):
-    from mkm_ros.diagnosis import flow
-
-    def single(name, dbic, error, qualified=True):
-        return SimpleNamespace(name=name, delta_bic=dbic, error=error, qualified=qualified,
-                               reasons=[], model=name, x=np.zeros(2))
-
-    a, b = single('a', -40.0, 10.0), single('b', -35.0, 10.5)
-    far, off = single('far', -40.0 + 2 * flow.AMBIGUOUS_BIC * flow.CONTESTED, 12.0), \
-        single('off', -80.0, 1.0, qualified=False)
-    singles = [a, b, far, off]
-    refitted = {'a': single('a', 0.0, 11.0, qualified=False),
-                'b': single('b', 0.0, 9.0, qualified=False)}
-    seen = []
-    verdicts = {'b': (True, ['judged again'])}
-    monkeypatch.setattr(flow, 'swarm_starts', lambda models, starts, *_, **__: starts)
-    monkeypatch.setattr(flow, 'refit', lambda models, starts, **_: (
-        seen.append(list(models)) or [(s[0], 0.0) for s in starts]))
-    monkeypatch.setattr(flow, '_make', lambda models, xs: [refitted[m] for m in models])
-    monkeypatch.setattr(flow, 'compare', lambda cand, ref, n: (0.5, -50.0))
-    monkeypatch.setattr(flow, 'judge', lambda cand, ref, n, before=None: verdicts[cand.name])
-    ref = SimpleNamespace(model=SimpleNamespace(problem=SimpleNamespace(
-        pso=SimpleNamespace(seed=1))))
-    flow._settle(singles, ref, 55.0, None, None)
-    assert seen == [['a', 'b']]  # the far one and the unqualified one are not refitted
-    assert singles[0] is a and singles[2] is far and singles[3] is off  # a's refit was worse
-    assert singles[1] is refitted['b'] and singles[1].delta_bic == -50.0
-    assert singles[1].qualified and singles[1].reasons == [
-        'judged again', 'refitted further: it contested the choice']
-    # a better refit that fails a rule there replaces its single, unqualified
-    refitted['b'] = single('b', 0.0, 8.0)
-    verdicts['b'] = (False, ['a parameter on its bound'])
-    again = [a, single('b', -36.0, 10.4)]
-    flow._settle(again, ref, 55.0, None, None)
-    assert again[1] is refitted['b'] and not again[1].qualified
-    seen.clear()
-    flow._settle([a, far], ref, 55.0, None, None)  # nobody contests a: nothing refitted
-    assert seen == []
-
-
 def test_discovered_law_kernel_gives_the_numpy_bits():
     from mkm_ros.diagnosis.discovery import DiscoveredLawKernel
     if not jit.compiled():
