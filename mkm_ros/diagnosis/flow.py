@@ -100,8 +100,7 @@ def run_diagnosis(problem, *, effects=None, substeps: int = DEFAULT_SUBSTEPS, ba
     n_eff = noise.n_eff
     for cand in singles:
         _nest(cand, reference)
-        cand.gain, cand.delta_bic = compare(cand, reference, n_eff)
-        cand.qualified, cand.reasons = judge(cand, reference, n_eff, before)
+        _judged(cand, reference, n_eff, before)
     _settle(singles, reference, n_eff, before, progress)
     clock['candidates_s'] = time.perf_counter() - t0
 
@@ -186,8 +185,7 @@ def _discovery(linear, reference: Candidate, n_eff: float, progress):
     _nest(cand, reference)
     if found['source'] == 'barrier_force':  # the law was read off it: not held out
         cand.held_out.pop('barrier_force_N', None)
-    cand.gain, cand.delta_bic = compare(cand, reference, n_eff)
-    cand.qualified, cand.reasons = judge(cand, reference, n_eff)
+    _judged(cand, reference, n_eff)
     out = {'formula_text': found['formula_text'], 'formula_symbols': found['formula_symbols'],
            'terms': found['terms_json'], 'source': found['source'],
            'force_rmse_N': found['rmse_N'], 'error': cand.error,
@@ -382,6 +380,26 @@ def _nest(cand: Candidate, reference: Candidate) -> None:
             cand.held_scale = reference.held_scale
 
 
+def _judged(cand: Candidate, reference: Candidate, n_eff: float, before=None) -> None:
+    """Set ``cand``'s gain, BIC change, verdict and reasons against ``reference``."""
+    cand.gain, cand.delta_bic = compare(cand, reference, n_eff)
+    cand.qualified, cand.reasons = judge(cand, reference, n_eff, before)
+
+
+def _take_if_better(singles, old: Candidate, new: Candidate, reference: Candidate, n_eff: float,
+                    before, why: str) -> Candidate:
+    """Put ``new`` (``old`` refitted further) in ``old``'s place if it ends lower, judged.
+
+    Returns the one that stands; ``why`` is added to the new one's reasons.
+    """
+    if new.error >= old.error:
+        return old
+    _judged(new, reference, n_eff, before)
+    new.reasons.append(why)
+    singles[singles.index(old)] = new
+    return new
+
+
 def _settle(singles, reference, n_eff: float, before, progress) -> None:
     """Refit the contested qualified singles further before one is chosen between them.
 
@@ -405,11 +423,8 @@ def _settle(singles, reference, n_eff: float, before, progress) -> None:
     fitted = _make(models, [x for x, _ in refit(models, starts, progress=progress,
                                                 label='contested')])
     for old, new in zip(contested, fitted):
-        if new.error < old.error:
-            new.gain, new.delta_bic = compare(new, reference, n_eff)
-            new.qualified, new.reasons = judge(new, reference, n_eff, before)
-            new.reasons.append('refitted further: it contested the choice')
-            singles[singles.index(old)] = new
+        _take_if_better(singles, old, new, reference, n_eff, before,
+                        'refitted further: it contested the choice')
 
 
 def _choose(singles) -> tuple[Candidate | None, list[Candidate]]:
@@ -465,13 +480,9 @@ def _pairs(chosen: Candidate, singles, reference, n_eff: float, progress,
                           'pairs (swarm)')
     fitted = _make(models, [x for x, _ in refit(models, starts, progress=progress,
                                                 label='pairs')])
-    again, pairs = fitted[0], fitted[1:]
-    if again.error < chosen.error:  # the same single, fitted further: it replaces the first
-        again.gain, again.delta_bic = compare(again, reference, n_eff)
-        again.qualified, again.reasons = judge(again, reference, n_eff, residuals[0])
-        again.reasons.append('refitted with the effort of the pairs')
-        singles[singles.index(chosen)] = again
-        chosen = again
+    again, pairs = fitted[0], fitted[1:]  # the same single, fitted further
+    chosen = _take_if_better(singles, chosen, again, reference, n_eff, residuals[0],
+                             'refitted with the effort of the pairs')
     # judged at its best fit: a single that fails a rule there is not accepted, nor its pairs
     best = chosen if chosen.qualified else None
     for pair, other in zip(pairs, others):
