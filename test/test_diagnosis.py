@@ -18,7 +18,7 @@ from mkm_ros.diagnosis.effects.mode import oscillator_response
 from mkm_ros.diagnosis.effects.stiffness import CrushForcePlateauLaw
 from mkm_ros.diagnosis.effects.unloading import PlasticUnloadingLaw
 from mkm_ros.diagnosis.floor import measure_floor
-from mkm_ros.diagnosis.flow import too_short, uniform_chain
+from mkm_ros.diagnosis.scales import too_short, uniform_chain
 from mkm_ros.errors import InputError
 from mkm_ros.fitting.problem import build_problem
 from mkm_ros.model import jit

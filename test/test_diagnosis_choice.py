@@ -1,4 +1,4 @@
-"""The diagnosis' choice between accepted effects: lowest BIC, ambiguity, contested refits."""
+"""The diagnosis' rules and choice: held-out signals, lowest BIC, ambiguity, contested refits."""
 from types import SimpleNamespace
 
 import numpy as np
@@ -62,3 +62,26 @@ def test_contested_singles_are_refitted_and_only_a_better_refit_replaces_one(mon
     seen.clear()
     flow._settle([a, far], ref, 55.0, None, None)  # nobody contests a: nothing refitted
     assert seen == []
+
+
+def test_a_held_out_signal_worse_than_none_of_it_fails_whatever_the_reference():
+    from mkm_ros.diagnosis.judge import HELD_OUT_TOLERANCE, judge
+
+    def cand(name, error, held, rms=216e3, extra=0):
+        return SimpleNamespace(name=name, error=error, n_extra=extra, effects=(),
+                               model=SimpleNamespace(split=lambda x: (x, {})), x=None,
+                               held_out={'barrier_force_N': held},
+                               held_scale={'barrier_force_N': rms})
+
+    good_ref, bad_ref = cand('linear', 47.5, 118e3), cand('linear', 49.9, 347e3)
+    worse = cand('e', 28.0, 297e3, extra=2)  # worse than no force (216 kN RMS)
+    for ref in (good_ref, bad_ref):
+        ok, why = judge(worse, ref, 55.0)
+        assert not ok and 'worse than predicting none of it' in why[-1]
+    fine = cand('e', 26.0, 94e3, extra=2)
+    assert judge(fine, good_ref, 55.0)[0] and judge(fine, bad_ref, 55.0)[0]
+    # below the data's RMS the reference's own figure plus the tolerance still binds
+    edge = 118e3 + HELD_OUT_TOLERANCE * 216e3
+    assert judge(cand('e', 26.0, edge * 0.999, extra=2), good_ref, 55.0)[0]
+    ok, why = judge(cand('e', 26.0, edge * 1.001, extra=2), good_ref, 55.0)
+    assert not ok and 'worse than 1.18e+05 of linear' in why[-1]

@@ -14,7 +14,10 @@ single refitted with the same effort) only if all hold:
 - the held-out signal (the barrier force when the data have it and the objective does not fit
   it) gets no worse than HELD_OUT_TOLERANCE of its data RMS: the same normalisation as the
   multi-signal objective (fitting.objective), so the tolerance does not shrink or grow with how
-  badly the linear chain happens to fit it.
+  badly the linear chain happens to fit it; and its RMSE stays below the data's RMS (a model
+  that predicts the load cells worse than no force at all is not the test's physics, whatever
+  the reference: linear chains of equal acceleration error predict them 118-347 kN RMS on the
+  bundled test, whose force is 216 kN RMS).
 Of the accepted candidates the one with the lowest BIC is chosen; another within AMBIGUOUS_BIC
 of it (6: less than "strong" evidence on the same scale, i.e. about 5 % of RMSE at N_eff 55
 and equal parameter counts) makes the choice ambiguous, and neither is accepted.
@@ -96,8 +99,13 @@ def judge(cand, ref, n_eff: float, before=None) -> tuple[bool, list[str]]:
         was = ref.held_out.get(name)
         if was is None:
             continue
-        limit = was + HELD_OUT_TOLERANCE * cand.held_scale.get(name, was)
-        if value > limit:
+        scale = cand.held_scale.get(name)
+        limit = was + HELD_OUT_TOLERANCE * (scale or was)
+        if scale and value > scale:  # worse than predicting none of the signal at all
+            ok = False
+            reasons.append(f'held-out {name} RMSE {value:.4g}, above the {scale:.4g} RMS of '
+                           'the data: worse than predicting none of it')
+        elif value > limit:
             ok = False
             reasons.append(f'held-out {name} RMSE {value:.4g}, worse than {was:.4g} of '
                            f'{ref.name}')
