@@ -85,3 +85,7 @@ def test_a_held_out_signal_worse_than_none_of_it_fails_whatever_the_reference():
     assert judge(cand('e', 26.0, edge * 0.999, extra=2), good_ref, 55.0)[0]
     ok, why = judge(cand('e', 26.0, edge * 1.001, extra=2), good_ref, 55.0)
     assert not ok and 'worse than 1.18e+05 of linear' in why[-1]
+    # just above the data's RMS fails even against a reference worse than that; NaN fails
+    bad = judge(cand('e', 26.0, 216e3 * 1.01, extra=2), bad_ref, 55.0)
+    assert not bad[0] and 'worse than predicting none of it' in bad[1][-1]
+    assert not judge(cand('e', 26.0, float('nan'), extra=2), good_ref, 55.0)[0]

@@ -6,7 +6,7 @@
    the candidates' k and c start linear polishes too, and every gain is stated against it.
 2. Floor and residual: the floor the data allow (diagnosis.floor: redundant sensors, else the
    pre-trigger record, else none) and the reference residual's structure (diagnosis.residual).
-   A record with fewer than MIN_CORRELATIONS residual correlation lengths after the pulse is
+   A record with fewer than scales.MIN_CORRELATIONS residual correlation lengths after the pulse is
    ``insufficient_data``. A reference at the floor with a white residual needs no effect
    unless one of the library's is accepted all the same (step 4): a floor measured on a few
    pre-trigger samples tests with little power, a named effect against the chain with more.

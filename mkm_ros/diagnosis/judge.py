@@ -16,8 +16,8 @@ single refitted with the same effort) only if all hold:
   multi-signal objective (fitting.objective), so the tolerance does not shrink or grow with how
   badly the linear chain happens to fit it; and its RMSE stays below the data's RMS (a model
   that predicts the load cells worse than no force at all is not the test's physics, whatever
-  the reference: linear chains of equal acceleration error predict them 118-347 kN RMS on the
-  bundled test, whose force is 216 kN RMS).
+  the reference: linear chains of equal acceleration error predict them with 55-424 kN RMSE over
+  PSO seeds 1-7 on the bundled test, whose force is 216 kN RMS).
 Of the accepted candidates the one with the lowest BIC is chosen; another within AMBIGUOUS_BIC
 of it (6: less than "strong" evidence on the same scale, i.e. about 5 % of RMSE at N_eff 55
 and equal parameter counts) makes the choice ambiguous, and neither is accepted.
@@ -100,8 +100,11 @@ def judge(cand, ref, n_eff: float, before=None) -> tuple[bool, list[str]]:
         if was is None:
             continue
         scale = cand.held_scale.get(name)
-        limit = was + HELD_OUT_TOLERANCE * (scale or was)
-        if scale and value > scale:  # worse than predicting none of the signal at all
+        limit = was + HELD_OUT_TOLERANCE * (was if scale is None else scale)
+        if not np.isfinite(value):
+            ok = False
+            reasons.append(f'held-out {name} RMSE {value}: the model does not predict it')
+        elif scale and value > scale:  # worse than predicting none of the signal at all
             ok = False
             reasons.append(f'held-out {name} RMSE {value:.4g}, above the {scale:.4g} RMS of '
                            'the data: worse than predicting none of it')
