@@ -11,8 +11,12 @@ Beside each verdict: the before's RMSE over the RMS of the noise the case added 
 the generator's own record). A library case at or below 1 is marked *absorbed*: the linear chain
 fits the data as closely as the truth itself does, so the chain family's freedom has taken the
 effect in; a diagnostic, not a proof that no method could see it (the nulls' own ratios, 0.8-0.95,
-show the chain fitting part of the noise). The summary adds the score of the other runs beside
-the strict one, which stays the headline.
+show the chain fitting part of the noise). A library or outside run is *undetectable* when even
+an effect of one parameter that brought the before down to that noise would fail the diagnosis'
+own rules there (diagnosis.judge: a gain of MIN_GAIN, a BIC change of MAX_DELTA_BIC on the run's
+N_eff): an effect that fits the truth exactly cannot be accepted there (one that also takes in
+part of the noise still can). The summary adds the score of
+the other runs (not absorbed; detectable) beside the strict one, which stays the headline.
 
     PYTHONPATH=. .venv/bin/python benchmarks/bench_blind.py [--seeds 1 2 3] [--cases a b]
 """
@@ -36,6 +40,7 @@ sys.path[:0] = [str(ROOT), str(ROOT / 'test')]
 
 from blind import acquire, cases, score  # noqa: E402
 from mkm_ros.cli.main import main as mkm  # noqa: E402
+from mkm_ros.diagnosis.judge import MAX_DELTA_BIC, MIN_GAIN  # noqa: E402
 
 TARGET_RIGHT = 0.90
 
@@ -83,9 +88,26 @@ def run_case(case, seed: int, folder: Path, perturb: bool = False) -> dict:
     flips = perturbed(case, seed, csv, folder, verdict(result)) if perturb else None
     error = None if result is None else result['baseline']['error']
     noise = float(np.sqrt(np.mean(rec['noise_mps2'][rec['t_s'] >= 0.0] ** 2)))
+    n_eff = None if result is None else (result.get('residual_before') or {}).get('n_eff')
+    effect = case.kind in ('library', 'outside')
     return {'right': right, 'said': said, 'gen_s': t1 - t0, 'diag_s': t2 - t1,
             'error': error, 'noise': noise, 'flips': flips,
-            'visible': case.kind != 'library' or error is None or error > noise}
+            'visible': case.kind != 'library' or error is None or error > noise,
+            'detectable': not effect or detectable(error, noise, n_eff)}
+
+
+def detectable(error, noise: float, n_eff) -> bool:
+    """Whether an effect of one parameter bringing ``error`` down to ``noise`` passes the rules.
+
+    The diagnosis accepts an effect that gains MIN_GAIN and changes the BIC on N_eff by
+    MAX_DELTA_BIC or less; the best any effect can do is fit the truth, leaving the added noise.
+    Unknown figures (no JSON) count as detectable: the run is judged as it is.
+    """
+    if error is None or not n_eff or error <= 0:
+        return True
+    ratio = min(noise / error, 1.0)
+    return (1.0 - ratio >= MIN_GAIN
+            and 2.0 * n_eff * np.log(ratio) + np.log(n_eff) <= MAX_DELTA_BIC)
 
 
 def summary(rows: dict, seeds, chosen) -> list[str]:
@@ -102,11 +124,15 @@ def summary(rows: dict, seeds, chosen) -> list[str]:
                and out_ok == len(outside))
         seen = [c for c in chosen if got[c.name]['visible']]
         seen_ok = sum(got[c.name]['right'] for c in seen)
+        can = [c for c in chosen if got[c.name]['detectable']]
+        can_ok = sum(got[c.name]['right'] for c in can)
         lines.append(f'seed {seed}: {right}/{len(chosen)} right ({100 * right / len(chosen):.0f} '
                      f'%, target >= {100 * TARGET_RIGHT:.0f} %); nulls none_needed {nulls_ok}/'
                      f'{len(nulls)}; outside cases honest {out_ok}/{len(outside)}: target '
                      f'{"met" if met else "NOT met"}; without the library runs the chain absorbs '
-                     f'{seen_ok}/{len(seen)} right ({len(chosen) - len(seen)} absorbed)')
+                     f'{seen_ok}/{len(seen)} right ({len(chosen) - len(seen)} absorbed); '
+                     f'detectable runs {can_ok}/{len(can)} right ({len(chosen) - len(can)} '
+                     'undetectable)')
     return lines
 
 
@@ -131,7 +157,8 @@ def main() -> int:
                          else f'; before/noise {r["error"] / r["noise"]:.2f}')
                 print(f'seed {seed} {case.name:<22} {"ok " if r["right"] else "BAD"} '
                       f'{r["said"]} ({r["gen_s"]:.1f} + {r["diag_s"]:.1f} s{ratio}'
-                      f'{"" if r["visible"] else ", absorbed"})', flush=True)
+                      f'{"" if r["visible"] else ", absorbed"}'
+                      f'{"" if r["detectable"] else ", undetectable"})', flush=True)
                 if r['flips']:
                     print(f'    verdict changes with {"; ".join(r["flips"])}', flush=True)
     width = max(len(c.name) for c in chosen)
@@ -151,6 +178,9 @@ def main() -> int:
         print(f'perturbations (v0 +0.1 %, mass -0.1 %, PSO seed 2): the verdict of '
               f'{len(rows) - len(flipped)}/{len(rows)} runs stays; changes: '
               + (', '.join(flipped) or 'none'))
+    wrong = [r for r in rows.values() if not r['right']]
+    print(f'wrong runs: {len(wrong)} of {len(rows)}, {sum(not r["detectable"] for r in wrong)} '
+          'of them undetectable (an effect fitting the truth exactly fails the rules there)')
     total = [r['gen_s'] + r['diag_s'] for r in rows.values()]
     print(f'time per case: median {statistics.median(total):.1f} s, max {max(total):.1f} s '
           f'(generation median {statistics.median(r["gen_s"] for r in rows.values()):.1f} s)')

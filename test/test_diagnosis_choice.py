@@ -89,3 +89,24 @@ def test_a_held_out_signal_worse_than_none_of_it_fails_whatever_the_reference():
     bad = judge(cand('e', 26.0, 216e3 * 1.01, extra=2), bad_ref, 55.0)
     assert not bad[0] and 'worse than predicting none of it' in bad[1][-1]
     assert not judge(cand('e', 26.0, float('nan'), extra=2), good_ref, 55.0)[0]
+
+
+def test_the_blind_bench_calls_a_run_undetectable_exactly_where_no_effect_can_pass():
+    import importlib.util
+    from pathlib import Path
+
+    from mkm_ros.diagnosis.judge import MAX_DELTA_BIC, MIN_GAIN, compare
+    path = Path(__file__).resolve().parent.parent / 'benchmarks' / 'bench_blind.py'
+    spec = importlib.util.spec_from_file_location('bench_blind', path)
+    bench = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(bench)
+    noise, n_eff = 5.0, 60.0
+    for ratio in np.linspace(0.8, 1.6, 81):  # before / noise
+        ref = SimpleNamespace(error=ratio * noise, n_extra=0)
+        best = SimpleNamespace(error=noise, n_extra=1)  # one parameter, down to the noise
+        gain, dbic = compare(best, ref, n_eff)
+        can = gain >= MIN_GAIN and dbic <= MAX_DELTA_BIC
+        assert bench.detectable(ratio * noise, noise, n_eff) == can, ratio
+    assert not bench.detectable(1.05 * noise, noise, n_eff)
+    assert bench.detectable(1.5 * noise, noise, n_eff)
+    assert bench.detectable(None, noise, n_eff)  # no JSON: judged as it is
