@@ -325,6 +325,34 @@ def test_floor_falls_back_to_the_pre_trigger_record_then_to_none():
     assert none.source == 'none' and none.value_mps2 is None
 
 
+@pytest.mark.xfail(strict=True, reason='the 1/e lag counts about twice the samples a variance '
+                   'has: 43 of 600 exceed the 99 % limit (README, step 2 of the diagnosis)')
+def test_a_pre_trigger_floor_holds_its_99_percent_limit_on_filtered_noise():
+    # noise through a filter of the CFC 60 band written apart from the library's J211 one:
+    # scipy's 2-pole Butterworth forward and backward, its corner set so that the pair is 3 dB
+    # down at 100 Hz; the post-trigger noise must exceed the floor's 99 % F-limit about as
+    # rarely as that says (the pre-trigger record's 1/e lag count exceeded it in 3-7 %)
+    from scipy import signal
+    corner = 100.0 / (np.sqrt(2.0) - 1.0) ** 0.25  # 1 / (1 + (f / fc)^4)^2 = 1/2 at 100 Hz
+    rng = np.random.default_rng(7)
+    over = runs = 0
+    for rate, pre_s in ((10000.0, 0.04), (10000.0, 0.05), (20000.0, 0.04), (20000.0, 0.05)):
+        sos = signal.butter(2, corner, fs=rate, output='sos')
+        for _ in range(150):
+            n_pre = int(pre_s * rate)
+            x = signal.sosfiltfilt(sos, rng.standard_normal(n_pre + int(0.3 * rate) + 4000))
+            x = x[2000:-2000]
+            t = (np.arange(x.size) - n_pre) / rate
+            acd = SimpleNamespace(t_s=t, accel_mps2=x, metadata={'accel_cfc': '60'},
+                                  dt_s=1.0 / rate, channels=())
+            noise = res.estimate_noise(acd, 0.001, 300)
+            floor = measure_floor(acd, 0.3, noise)
+            post = x[n_pre:][::int(rate / 1000)]
+            over += np.sqrt(np.mean(post ** 2)) > floor.limit_mps2(noise.n_eff)
+            runs += 1
+    assert over / runs < 0.03, f'{over} of {runs} exceed the 99 % limit'
+
+
 # ------------------------------------------------------------------------------ residuals
 
 def _noise(n, rms=1.0, rho=0.0):
