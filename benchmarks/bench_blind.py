@@ -10,13 +10,14 @@ diagnosis). Measured on a shared machine, the times are noisy.
 Beside each verdict: the before's RMSE over the RMS of the noise the case added (t >= 0, from
 the generator's own record). A library case at or below 1 is marked *absorbed*: the linear chain
 fits the data as closely as the truth itself does, so the chain family's freedom has taken the
-effect in; a diagnostic, not a proof that no method could see it (the nulls' own ratios, 0.8-0.95,
+effect in; a diagnostic, not a proof that no method could see it (the nulls' own ratios, 0.8-1.0,
 show the chain fitting part of the noise). A library or outside run is *undetectable* when even
 an effect of one parameter that brought the before down to that noise would fail the diagnosis'
 own rules there (diagnosis.judge: a gain of MIN_GAIN, a BIC change of MAX_DELTA_BIC on the run's
 N_eff): an effect that fits the truth exactly cannot be accepted there (one that also takes in
-part of the noise still can). The summary adds the score of
-the other runs (not absorbed; detectable) beside the strict one, which stays the headline.
+part of the noise still can), and an outside run looks to the rules like a null. The summary
+adds the score of the other runs (not absorbed; detectable) beside the strict one, which stays
+the headline.
 
     PYTHONPATH=. .venv/bin/python benchmarks/bench_blind.py [--seeds 1 2 3] [--cases a b]
 """

@@ -325,13 +325,14 @@ def test_floor_falls_back_to_the_pre_trigger_record_then_to_none():
     assert none.source == 'none' and none.value_mps2 is None
 
 
-@pytest.mark.xfail(strict=True, reason='the 1/e lag counts about twice the samples a variance '
-                   'has: 43 of 600 exceed the 99 % limit (README, step 2 of the diagnosis)')
+@pytest.mark.xfail(strict=True, raises=AssertionError,
+                   reason='the 1/e lag counts 1.4-1.55 times the samples a variance has: 43 of '
+                          '600 exceed the 99 % limit (README, step 2 of the diagnosis)')
 def test_a_pre_trigger_floor_holds_its_99_percent_limit_on_filtered_noise():
     # noise through a filter of the CFC 60 band written apart from the library's J211 one:
     # scipy's 2-pole Butterworth forward and backward, its corner set so that the pair is 3 dB
     # down at 100 Hz; the post-trigger noise must exceed the floor's 99 % F-limit about as
-    # rarely as that says (the pre-trigger record's 1/e lag count exceeded it in 3-7 %)
+    # rarely as that says (the pre-trigger record's 1/e lag count exceeded it in 4.7-10 %)
     from scipy import signal
     corner = 100.0 / (np.sqrt(2.0) - 1.0) ** 0.25  # 1 / (1 + (f / fc)^4)^2 = 1/2 at 100 Hz
     rng = np.random.default_rng(7)
