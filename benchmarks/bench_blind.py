@@ -33,6 +33,7 @@ import warnings
 from contextlib import redirect_stderr, redirect_stdout
 from io import StringIO
 from pathlib import Path
+from types import SimpleNamespace
 
 import numpy as np
 
@@ -41,7 +42,7 @@ sys.path[:0] = [str(ROOT), str(ROOT / 'test')]
 
 from blind import acquire, cases, score  # noqa: E402
 from mkm_ros.cli.main import main as mkm  # noqa: E402
-from mkm_ros.diagnosis.judge import MAX_DELTA_BIC, MIN_GAIN  # noqa: E402
+from mkm_ros.diagnosis.judge import MAX_DELTA_BIC, MIN_GAIN, compare  # noqa: E402
 
 TARGET_RIGHT = 0.90
 
@@ -101,14 +102,15 @@ def detectable(error, noise: float, n_eff) -> bool:
     """Whether an effect of one parameter bringing ``error`` down to ``noise`` passes the rules.
 
     The diagnosis accepts an effect that gains MIN_GAIN and changes the BIC on N_eff by
-    MAX_DELTA_BIC or less; the best any effect can do is fit the truth, leaving the added noise.
-    Unknown figures (no JSON) count as detectable: the run is judged as it is.
+    MAX_DELTA_BIC or less (judge.compare, the diagnosis' own figures); the best any effect can
+    do is fit the truth, leaving the added noise. Unknown figures (no JSON) count as
+    detectable: the run is judged as it is.
     """
     if error is None or not n_eff or error <= 0:
         return True
-    ratio = min(noise / error, 1.0)
-    return (1.0 - ratio >= MIN_GAIN
-            and 2.0 * n_eff * np.log(ratio) + np.log(n_eff) <= MAX_DELTA_BIC)
+    best = SimpleNamespace(error=min(noise, error), n_extra=1)
+    gain, dbic = compare(best, SimpleNamespace(error=error, n_extra=0), n_eff)
+    return gain >= MIN_GAIN and dbic <= MAX_DELTA_BIC
 
 
 def summary(rows: dict, seeds, chosen) -> list[str]:
