@@ -110,3 +110,33 @@ def test_the_blind_bench_calls_a_run_undetectable_exactly_where_no_effect_can_pa
     assert not bench.detectable(1.05 * noise, noise, n_eff)
     assert bench.detectable(1.5 * noise, noise, n_eff)
     assert bench.detectable(None, noise, n_eff)  # no JSON: judged as it is
+
+
+def test_an_effect_with_a_start_chain_of_its_own_is_started_there_at_every_probe(monkeypatch):
+    import pytest
+
+    from mkm_ros.config import default_config_path, load_settings
+    from mkm_ros.data.load import load_acd
+    from mkm_ros.diagnosis import flow, get
+    from mkm_ros.diagnosis.model import ExtendedModel
+    from mkm_ros.diagnosis.scales import uniform_chain
+    from mkm_ros.fitting.problem import build_problem
+
+    class Captured(Exception):
+        pass
+
+    def capture(models, starts, *args, **kwargs):
+        raise Captured(models, starts)
+
+    monkeypatch.setattr(flow, 'swarm_starts', capture)
+    problem = build_problem(load_settings(default_config_path()), load_acd())
+    linear, path = ExtendedModel(problem, (), 4), get('second_load_path')
+    scales = {'crush_m': 0.6, 'mean_force_N': 3.0e5}
+    with pytest.raises(Captured) as got:
+        flow._fit_singles(linear, SimpleNamespace(x=problem.x_init), (path,), scales, None)
+    (mdl,), (rows,) = got.value.args
+    own = np.clip(path.start_chain(problem.chain, uniform_chain(problem)), problem.lower,
+                  problem.upper)
+    probes = path.probes(scales)
+    want = np.array([mdl.vector(own, {path.name: p}) for p in probes])
+    assert np.allclose(rows[-len(probes):], want)  # no anchor given: the own starts come last

@@ -11,7 +11,8 @@
    unless one of the library's is accepted all the same (step 4): a floor measured on a few
    pre-trigger samples tests with little power, a named effect against the chain with more.
 3. Candidates: every library effect is fitted in the chain from its starts (the reference with
-   the effect off and at its probes, the uniform chain at its first probe), all at once. An
+   the effect off and at its probes, the uniform chain at its first probe, an effect's own
+   chain at every probe: a load path's crumple zone ahead of the engine), all at once. An
    extended model that nothing moves beyond the effect switched off *is* the reference: every
    extended model nests the linear chain and never ends worse than it.
 4. Judge (diagnosis.judge): gain, BIC on N_eff, held-out signals. Singles that contest the
@@ -249,8 +250,8 @@ def _fit_singles(linear, reference: Candidate, effects, scales, progress,
     """Every effect in the chain from its starts.
 
     The reference (effect off and at its probes), the uniform chain and the anchor's chain (at the
-    first probe; an unloading ratio at the anchor's), each model's short swarm, then all models
-    refitted in one batch LM.
+    first probe; an unloading ratio at the anchor's), the effect's own chain (``start_chain``, at
+    every probe), each model's short swarm, then all models refitted in one batch LM.
     """
     uniform = uniform_chain(linear.problem)
     from_anchor = anchor_chain(linear.problem, anchor)
@@ -261,6 +262,10 @@ def _fit_singles(linear, reference: Candidate, effects, scales, progress,
         rows = [mdl.vector(reference.x)] + [mdl.vector(reference.x, {e.name: p})
                                             for p in probes]
         rows.append(mdl.vector(uniform, {e.name: probes[0]}))
+        own = e.start_chain(linear.problem.chain, uniform)
+        if own is not None:  # the effect's own chain, at every probe
+            own = np.clip(own, linear.problem.lower, linear.problem.upper)
+            rows += [mdl.vector(own, {e.name: p}) for p in probes]
         if from_anchor is not None:
             first = np.array(probes[0], float)
             if 'unload_ratio' in e.param_names:

@@ -7,6 +7,9 @@ from mkm_ros.model.extended import Effect, EffectParam
 from mkm_ros.model.laws import compile_law
 
 
+CAGE_STIFFER = 10.0  # the structure behind the engine against the crumple zone, start only
+
+
 def span_start(mass_names, n_masses: int) -> int:
     """First mass of the second load path.
 
@@ -91,6 +94,26 @@ class SecondLoadPath(Effect):
         crush = scales.get('crush_m') or 0.5
         k2 = 3.0 * (scales.get('mean_force_N') or 1e5) / crush
         return self.clip(np.array([[f * crush, k2] for f in (0.3, 0.5, 0.7)]))
+
+    def start_chain(self, chain, uniform):
+        """Return the uniform chain with its compliance ahead of the path's first mass.
+
+        The crumple zone in front of the engine carries the series stiffness of the uniform
+        chain, the structure behind it (firewall, passenger cell) is CAGE_STIFFER times stiffer
+        (Kamal 1970: the engine travels to the barrier as the front crushes). From the
+        reference, whose compression may sit behind the engine, a gap across the crush is
+        never reached and the path never engages. None where the path spans the whole chain
+        (no engine mass): the uniform chain is then that chain.
+        """
+        a = span_start(chain.names, chain.m.size)
+        if a == 0:
+            return None
+        e = chain.n_elements
+        x = np.array(uniform, float)
+        k_series = 1.0 / np.sum(1.0 / x[:e])
+        x[:a] = CAGE_STIFFER * e * k_series
+        x[a:e] = (e - a) * k_series
+        return x
 
     def law(self, ctx):
         return SecondLoadPathLaw(ctx)
