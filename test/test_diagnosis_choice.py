@@ -65,13 +65,15 @@ def test_contested_singles_are_refitted_and_only_a_better_refit_replaces_one(mon
 
 
 def test_a_held_out_signal_worse_than_none_of_it_fails_whatever_the_reference():
+    # and below that, the looser of the linear chain's and the anchor's figures binds
     from mkm_ros.diagnosis.judge import HELD_OUT_TOLERANCE, judge
 
-    def cand(name, error, held, rms=216e3, extra=0):
+    def cand(name, error, held, rms=216e3, extra=0, anchor=None):
         return SimpleNamespace(name=name, error=error, n_extra=extra, effects=(),
                                model=SimpleNamespace(split=lambda x: (x, {})), x=None,
                                held_out={'barrier_force_N': held},
-                               held_scale={'barrier_force_N': rms})
+                               held_scale={'barrier_force_N': rms},
+                               held_anchor={} if anchor is None else {'barrier_force_N': anchor})
 
     good_ref, bad_ref = cand('linear', 47.5, 118e3), cand('linear', 49.9, 347e3)
     worse = cand('e', 28.0, 297e3, extra=2)  # worse than no force (216 kN RMS)
@@ -89,6 +91,17 @@ def test_a_held_out_signal_worse_than_none_of_it_fails_whatever_the_reference():
     bad = judge(cand('e', 26.0, 216e3 * 1.01, extra=2), bad_ref, 55.0)
     assert not bad[0] and 'worse than predicting none of it' in bad[1][-1]
     assert not judge(cand('e', 26.0, float('nan'), extra=2), good_ref, 55.0)[0]
+    # the single-mass anchor's figure is a second yardstick: the looser of the two binds
+    path = cand('e', 26.1, 80e3, extra=2)
+    assert not judge(path, cand('linear', 49.3, 55e3), 55.0)[0]  # 80 > 55 + 21.6 kN
+    assert judge(path, cand('linear', 49.3, 55e3, anchor=68e3), 55.0)[0]  # 80 < 68 + 21.6
+    assert not judge(path, cand('linear', 49.3, 55e3, anchor=40e3), 55.0)[0]  # never tighter
+    ok, why = judge(cand('e', 26.1, 95e3, extra=2), cand('linear', 49.3, 55e3, anchor=68e3),
+                    55.0)
+    assert not ok and 'worse than 6.8e+04 of the single-mass anchor' in why[-1]
+    # above the data's RMS still fails whatever the anchor
+    assert not judge(cand('e', 26.0, 230e3, extra=2), cand('linear', 49.9, 347e3, anchor=250e3),
+                     55.0)[0]
 
 
 def test_the_blind_bench_calls_a_run_undetectable_exactly_where_no_effect_can_pass():

@@ -93,6 +93,7 @@ def run_diagnosis(problem, *, effects=None, substeps: int = DEFAULT_SUBSTEPS, ba
     if better.error < reference.error:
         reference = better
         before = _analysis(problem, reference, noise, times, floor)
+    reference.held_anchor = _anchor_held(anchor, reference)
     n_eff = noise.n_eff
     for cand in singles:
         _nest(cand, reference)
@@ -198,6 +199,13 @@ def _anchor(problem) -> dict | None:
     if problem.scenario.kind != 'barrier':
         return None
     return fit_anchor(problem).to_json()
+
+
+def _anchor_held(anchor: dict | None, reference: Candidate) -> dict:
+    """{held-out signal: RMSE} of the anchor, for the signals the reference holds out."""
+    sigs = (anchor or {}).get('signals', {})
+    return {HELD_OUT[n]: v['rmse'] for n, v in sigs.items()
+            if n in HELD_OUT and HELD_OUT[n] in reference.held_out and v.get('rmse') is not None}
 
 
 # held-out check: the barrier force when the objective does not fit it, an independent sensor.

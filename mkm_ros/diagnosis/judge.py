@@ -17,7 +17,10 @@ single refitted with the same effort) only if all hold:
   badly the linear chain happens to fit it; and its RMSE stays below the data's RMS (a model
   that predicts the load cells worse than no force at all is not the test's physics, whatever
   the reference: linear chains of equal acceleration error predict them with 55-424 kN RMSE over
-  PSO seeds 1-7 on the bundled test, whose force is 216 kN RMS).
+  PSO seeds 1-7 on the bundled test, whose force is 216 kN RMS). Against the linear reference
+  the yardstick is the looser of its figure and the single-mass anchor's (``held_anchor``), a
+  fit the data determine (68 kN at every seed there): a candidate is rejected for predicting the
+  held-out signal worse than both simpler models, not for losing to a seed's lucky chain.
 Of the accepted candidates the one with the lowest BIC is chosen; another within AMBIGUOUS_BIC
 of it (6: less than "strong" evidence on the same scale, i.e. about 5 % of RMSE at N_eff 55
 and equal parameter counts) makes the choice ambiguous, and neither is accepted.
@@ -96,9 +99,12 @@ def judge(cand, ref, n_eff: float, before=None) -> tuple[bool, list[str]]:
         ok = False
         reasons.append('; '.join(hits) + ': the data do not show this effect')
     for name, value in cand.held_out.items():
-        was = ref.held_out.get(name)
+        was, who = ref.held_out.get(name), ref.name
         if was is None:
             continue
+        other = ref.held_anchor.get(name)
+        if other is not None and other > was:  # the looser of the two simpler models
+            was, who = other, 'the single-mass anchor'
         scale = cand.held_scale.get(name)
         limit = was + HELD_OUT_TOLERANCE * (was if scale is None else scale)
         if not np.isfinite(value):
@@ -110,8 +116,7 @@ def judge(cand, ref, n_eff: float, before=None) -> tuple[bool, list[str]]:
                            'the data: worse than predicting none of it')
         elif value > limit:
             ok = False
-            reasons.append(f'held-out {name} RMSE {value:.4g}, worse than {was:.4g} of '
-                           f'{ref.name}')
+            reasons.append(f'held-out {name} RMSE {value:.4g}, worse than {was:.4g} of {who}')
     if ok:
         held = ', '.join(f'held-out {n} {v:.4g} (was {ref.held_out.get(n, float("nan")):.4g})'
                          for n, v in cand.held_out.items())

@@ -30,6 +30,8 @@ class Candidate:
     signals: dict = field(default_factory=dict)
     held_out: dict = field(default_factory=dict)
     held_scale: dict = field(default_factory=dict)  # data RMS of each held-out signal, SI
+    # the single-mass anchor's RMSE of each held-out signal: a second yardstick (reference only)
+    held_anchor: dict = field(default_factory=dict)
     gain: float = 0.0
     delta_bic: float = 0.0
     qualified: bool = False
