@@ -171,10 +171,10 @@ def test_second_load_path_engages_after_its_gap_between_engine_and_front():
     assert np.allclose(ms[1], [0.0, 0.0, -5.0e4, 5.0e4])  # k2 (approach - gap), a force pair
     # its start: the crush ahead of the engine (that zone at the uniform series stiffness),
     # the cell behind it 10x stiffer, the damping kept; no own start without an engine mass
-    uniform = np.r_[np.full(3, 3.0e6), np.full(3, 4.0e3)]
+    uniform = np.r_[2.0e6, 3.0e6, 6.0e6, np.full(3, 4.0e3)]  # in series 1 MN/m
     own = diagnosis.get('second_load_path').start_chain(chain, uniform)
     assert np.allclose(own, [3.0e7, 3.0e7, 1.0e6, 4.0e3, 4.0e3, 4.0e3])
-    assert diagnosis.get('second_load_path').start_chain(Chain((9.0, 1.0), ('a', 'b')),
+    assert diagnosis.get('second_load_path').start_chain(Chain((9.0, 1.0), ('body', 'engine')),
                                                          uniform[[0, 3]]) is None
 
 
@@ -473,6 +473,8 @@ def test_the_bundled_verdict_is_stable_under_small_perturbations_and_seeds():
         assert d.reference.error <= d.baseline.error + 1e-9  # the "before" is the best linear
         assert d.final.error <= d.reference.error + 1e-9  # extended models nest the chain
         assert d.floor.source == 'redundant_sensors' and d.anchor is not None
+        assert d.reference.held_anchor == {  # the held-out rule's second yardstick
+            'barrier_force_N': d.anchor['signals']['barrier_force']['rmse']}
     assert len(set(map(str, runs))) == 1, runs
 
 

@@ -153,3 +153,15 @@ def test_an_effect_with_a_start_chain_of_its_own_is_started_there_at_every_probe
     probes = path.probes(scales)
     want = np.array([mdl.vector(own, {path.name: p}) for p in probes])
     assert np.allclose(rows[-len(probes):], want)  # no anchor given: the own starts come last
+
+
+def test_the_anchor_yardstick_holds_the_signals_the_reference_holds_out():
+    from mkm_ros.diagnosis.flow import _anchor_held
+    anchor = {'signals': {'barrier_force': {'rmse': 68e3, 'weight': 0.0},
+                          'body_accel': {'rmse': 33.0, 'weight': 1.0}}}
+    held = SimpleNamespace(held_out={'barrier_force_N': 348e3})
+    assert _anchor_held(anchor, held) == {'barrier_force_N': 68e3}
+    assert _anchor_held(anchor, SimpleNamespace(held_out={})) == {}  # fitted, not held out
+    assert _anchor_held(None, held) == {}  # no anchor (the force scenario)
+    anchor['signals']['barrier_force']['rmse'] = None
+    assert _anchor_held(anchor, held) == {}

@@ -11,8 +11,9 @@
    unless one of the library's is accepted all the same (step 4): a floor measured on a few
    pre-trigger samples tests with little power, a named effect against the chain with more.
 3. Candidates: every library effect is fitted in the chain from its starts (the reference with
-   the effect off and at its probes, the uniform chain at its first probe, an effect's own
-   chain at every probe: a load path's crumple zone ahead of the engine), all at once. An
+   the effect off and at its probes, the uniform chain and the anchor's chain at its first
+   probe, an effect's own chain at every probe: a load path's crumple zone ahead of the
+   engine), all at once. An
    extended model that nothing moves beyond the effect switched off *is* the reference: every
    extended model nests the linear chain and never ends worse than it.
 4. Judge (diagnosis.judge): gain, BIC on N_eff, held-out signals. Singles that contest the

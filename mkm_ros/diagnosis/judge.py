@@ -19,8 +19,10 @@ single refitted with the same effort) only if all hold:
   the reference: linear chains of equal acceleration error predict them with 55-424 kN RMSE over
   PSO seeds 1-7 on the bundled test, whose force is 216 kN RMS). Against the linear reference
   the yardstick is the looser of its figure and the single-mass anchor's (``held_anchor``), a
-  fit the data determine (68 kN at every seed there): a candidate is rejected for predicting the
-  held-out signal worse than both simpler models, not for losing to a seed's lucky chain.
+  fit the data determine (68 kN at every seed there): the candidate may be no worse than the
+  looser of the two simpler models by more than the tolerance, so one seed's lucky chain does
+  not set the limit (a seed's poor chain still loosens it). Set 2026-12-21 on the one test with
+  load cells (the blind cases have none): a rule measured on a single test.
 Of the accepted candidates the one with the lowest BIC is chosen; another within AMBIGUOUS_BIC
 of it (6: less than "strong" evidence on the same scale, i.e. about 5 % of RMSE at N_eff 55
 and equal parameter counts) makes the choice ambiguous, and neither is accepted.
@@ -85,7 +87,7 @@ def judge(cand, ref, n_eff: float, before=None) -> tuple[bool, list[str]]:
     """
     gain, dbic = compare(cand, ref, n_eff)
     extra = cand.n_extra - ref.n_extra
-    reasons, ok = [], True
+    reasons, ok, limits = [], True, []
     if gain < MIN_GAIN:
         ok = False
         reasons.append(f'error {cand.error:.2f} vs {ref.error:.2f} m/s² of {ref.name}: '
@@ -107,6 +109,8 @@ def judge(cand, ref, n_eff: float, before=None) -> tuple[bool, list[str]]:
             was, who = other, 'the single-mass anchor'
         scale = cand.held_scale.get(name)
         limit = was + HELD_OUT_TOLERANCE * (was if scale is None else scale)
+        limits.append(f'held-out {name} {value:.4g} (limit {limit:.4g}: {was:.4g} of {who} + '
+                      f'{100 * HELD_OUT_TOLERANCE:.0f} %)')
         if not np.isfinite(value):
             ok = False
             reasons.append(f'held-out {name} RMSE {value}: the model does not predict it')
@@ -118,8 +122,7 @@ def judge(cand, ref, n_eff: float, before=None) -> tuple[bool, list[str]]:
             ok = False
             reasons.append(f'held-out {name} RMSE {value:.4g}, worse than {was:.4g} of {who}')
     if ok:
-        held = ', '.join(f'held-out {n} {v:.4g} (was {ref.held_out.get(n, float("nan")):.4g})'
-                         for n, v in cand.held_out.items())
+        held = ', '.join(limits)
         reasons.append(f'{-100 * gain:+.1f} % error and BIC {dbic:+.1f} against {ref.name}'
                        + (f'; {held}' if held else ''))
     return ok, reasons

@@ -2,7 +2,8 @@
 
 Every model (the linear chain, each candidate effect, pairs) is refitted from a few starts
 chosen from physics and the data (the linear reference with the effect off and at its probes,
-a uniform chain of the data's equivalent stiffness). The forward-difference Jacobians of ALL
+a uniform chain of the data's equivalent stiffness, the anchor's chain, an effect's own chain).
+The forward-difference Jacobians of ALL
 starts that need one are simulated in one batch run, then LM_LAMBDAS trial steps of every
 active start in a second; a step is kept only if the objective (``problem.score``) falls, so
 no start ends worse than it began. Between fresh Jacobians (every REFRESH iterations, and after

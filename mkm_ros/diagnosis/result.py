@@ -141,9 +141,11 @@ class DiagnosisResult:
                     parameters=ref.model.parameters(ref.x),
                     pso_parameters=getattr(self.baseline, 'pso_parameters',
                                            self.baseline.parameters), signals=ref.signals,
-                    held_out=ref.held_out,
+                    held_out=ref.held_out, held_out_anchor=ref.held_anchor,
                     note='best linear chain found anywhere in the diagnosis, polished; '
-                         'pso_error: the PSO fit alone')
+                         'pso_error: the PSO fit alone; held_out_anchor: the single-mass '
+                         "anchor's held-out RMSE, the looser of it and held_out is the "
+                         "candidates' yardstick")
         ext = dict(fin.metrics, error=fin.error, effects=self.identified_effects,
                    effect_params=fin.effect_params(), parameters=fin.model.parameters(fin.x),
                    signals=fin.signals, held_out=fin.held_out,

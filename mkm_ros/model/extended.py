@@ -134,7 +134,7 @@ class Effect:
         """Return k and c of a chain this effect's physics starts from, or None.
 
         ``uniform``: k (N/m) and c (N·s/m) of the uniform chain of the data's equivalent
-        stiffness (diagnosis.scales.uniform_chain), whose series stiffness a start keeps. An
+        stiffness (diagnosis.scales.uniform_chain), whose series stiffness a start keeps about. An
         effect that acts only where the chain's compression sits somewhere in particular (a
         load path ahead of the engine) builds that chain; the searches start from it at each
         of its probes. None (the default): the common starts suffice.

@@ -7,7 +7,9 @@ from mkm_ros.model.extended import Effect, EffectParam
 from mkm_ros.model.laws import compile_law
 
 
-CAGE_STIFFER = 10.0  # the structure behind the engine against the crumple zone, start only
+# each element behind the engine in the start chain, in multiples of a uniform chain element
+# (20x a crumple element on a 7-mass chain, whose engine is its fourth mass); start only
+CAGE_STIFFER = 10.0
 
 
 def span_start(mass_names, n_masses: int) -> int:
@@ -99,8 +101,9 @@ class SecondLoadPath(Effect):
         """Return the uniform chain with its compliance ahead of the path's first mass.
 
         The crumple zone in front of the engine carries the series stiffness of the uniform
-        chain, the structure behind it (firewall, passenger cell) is CAGE_STIFFER times stiffer
-        (Kamal 1970: the engine travels to the barrier as the front crushes). From the
+        chain, each element behind it (firewall, passenger cell) is CAGE_STIFFER uniform
+        elements stiff (Kamal 1970: the engine travels to the barrier as the front crushes;
+        the whole chain keeps 95 % of that series stiffness on a 7-mass chain). From the
         reference, whose compression may sit behind the engine, a gap across the crush is
         never reached and the path never engages. None where the path spans the whole chain
         (no engine mass): the uniform chain is then that chain.
