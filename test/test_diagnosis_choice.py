@@ -165,3 +165,25 @@ def test_the_anchor_yardstick_holds_the_signals_the_reference_holds_out():
     assert _anchor_held(None, held) == {}  # no anchor (the force scenario)
     anchor['signals']['barrier_force']['rmse'] = None
     assert _anchor_held(anchor, held) == {}
+
+
+def test_each_local_swarm_draws_from_its_own_stream():
+    # adding a model, or more start rows for one, leaves every other model's search alone
+    from mkm_ros.config import default_config_path, load_settings
+    from mkm_ros.data.load import load_acd
+    from mkm_ros.diagnosis import get
+    from mkm_ros.diagnosis.model import ExtendedModel
+    from mkm_ros.diagnosis.refit import swarm_starts
+    from mkm_ros.diagnosis.scales import uniform_chain
+    from mkm_ros.fitting.problem import build_problem
+
+    problem = build_problem(load_settings(default_config_path(), {'pso.seed': 3}), load_acd())
+    linear = ExtendedModel(problem, (), 4)
+    a, b = (linear.with_effects((get(n),)) for n in ('time_offset', 'plastic_unloading'))
+    start = uniform_chain(problem)
+    rows_a = np.array([a.vector(start, {'time_offset': [t]}) for t in (0.0, 0.002, 0.004)])
+    rows_b = np.array([b.vector(start, {'plastic_unloading': [5.0]})])
+    alone = swarm_starts([b], [rows_b], 3)[0]
+    beside = swarm_starts([a, b], [rows_a, rows_b], 3)
+    assert np.array_equal(alone, beside[1])
+    assert not np.array_equal(swarm_starts([b], [rows_b], 4)[0], alone)  # the seed still counts

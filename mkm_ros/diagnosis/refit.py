@@ -16,6 +16,7 @@ Jacobian per start instead of one per iteration for all of them.
 """
 from __future__ import annotations
 
+import zlib
 from dataclasses import dataclass
 from typing import Callable
 
@@ -163,17 +164,21 @@ def swarm_starts(models, starts, seed: int | None, progress: Callable | None = N
                  label: str = 'swarm') -> list[np.ndarray]:
     """Run a short local PSO of every model around its starts.
 
-    A short local PSO of every model around its starts, all swarms in one batch per move.
+    A short local PSO of every model around its starts, all swarms in one batch per move. Each
+    model draws from a stream of its own, keyed by its effects' names, so adding a model or start
+    rows for one leaves the others' searches as they were.
 
     returns per model the LM starts: the swarm's best first, then the starts themselves (a swarm
     this short does not always reach the basin a start's own descent finds).
     """
     problem = models[0].problem
-    rng = np.random.default_rng(None if seed is None else seed + 7919)
     swarms = []
-    for i, (m, rows) in enumerate(zip(models, starts)):
+    for m, rows in zip(models, starts):
+        key = zlib.crc32('+'.join(e.name for e in m.effects).encode())  # its own stream
+        rng = np.random.default_rng(None if seed is None else [seed + 7919, key])
         opts = PsoOptions(particles=SWARM, iterations=SWARM_ITERATIONS, constriction=True,
-                          seed=None if seed is None else seed + i, log_space=m.log_space)
+                          seed=None if seed is None else (seed + key) % 2 ** 31,
+                          log_space=m.log_space)
         swarms.append(Swarm(m.lower, m.upper, opts, names=m.names,
                             x0=_scatter(m, np.atleast_2d(rows), SWARM, rng)))
     while not swarms[0].done:
