@@ -202,18 +202,23 @@ def _anchor(problem) -> dict | None:
     return fit_anchor(problem).to_json()
 
 
-def _anchor_held(anchor: dict | None, reference: Candidate) -> dict:
-    """{held-out signal: RMSE} of the anchor, for the signals the reference holds out."""
-    sigs = (anchor or {}).get('signals', {})
-    return {HELD_OUT[n]: v['rmse'] for n, v in sigs.items()
-            if n in HELD_OUT and HELD_OUT[n] in reference.held_out and v.get('rmse') is not None}
-
-
 # held-out check: the barrier force when the objective does not fit it, an independent sensor.
 # The crush (the same accelerometer integrated twice) is reported, not judged: its RMSE swings
 # by a factor of 3 between equally good optima of one candidate. The engine accelerometer is
 # reported, not judged: which chain mass is "the engine" is a naming of the paper's lumps.
 HELD_OUT = {'barrier_force': 'barrier_force_N'}
+
+
+def _held(signals: dict, field: str) -> dict:
+    """{held-out name: signals[n][field]} of the HELD_OUT signals the objective does not weight."""
+    return {HELD_OUT[n]: v[field] for n, v in signals.items()
+            if n in HELD_OUT and not v.get('weight')}
+
+
+def _anchor_held(anchor: dict | None, reference: Candidate) -> dict:
+    """{held-out signal: RMSE} of the anchor, for the signals the reference holds out."""
+    held = _held((anchor or {}).get('signals', {}), 'rmse')
+    return {n: v for n, v in held.items() if n in reference.held_out and v is not None}
 
 
 def _make(models, xs) -> list[Candidate]:
@@ -229,14 +234,11 @@ def _make(models, xs) -> list[Candidate]:
         except InputError as exc:  # a record too short for some pulse metric: error only
             err = float(mdl.problem.score(sim)[0])
             metrics = {'error': err, 'note': str(exc), 'signals': {}}
+        sigs = metrics.get('signals', {})
         signals = {n: {'rmse': v['rmse'], 'iso18571': (v.get('iso18571') or {}).get('overall')}
-                   for n, v in metrics.get('signals', {}).items()}
-        held = {HELD_OUT[n]: v['rmse'] for n, v in metrics.get('signals', {}).items()
-                if n in HELD_OUT and not v.get('weight')}
-        scale = {HELD_OUT[n]: v['data_rms'] for n, v in metrics.get('signals', {}).items()
-                 if n in HELD_OUT and not v.get('weight')}
-        out.append(Candidate(mdl, np.asarray(x, float), metrics, sim, signals, held,
-                             held_scale=scale))
+                   for n, v in sigs.items()}
+        out.append(Candidate(mdl, np.asarray(x, float), metrics, sim, signals,
+                             _held(sigs, 'rmse'), held_scale=_held(sigs, 'data_rms')))
     return out
 
 
