@@ -475,6 +475,8 @@ def test_the_bundled_verdict_is_stable_under_small_perturbations_and_seeds():
         assert d.floor.source == 'redundant_sensors' and d.anchor is not None
         assert d.reference.held_anchor == {  # the held-out rule's second yardstick
             'barrier_force_N': d.anchor['signals']['barrier_force']['rmse']}
+        ident = d.to_json()['extended']['identifiability']  # the after's own, not the before's
+        assert len(ident['parameters']) == d.final.model.n_params > 12
     assert len(set(map(str, runs))) == 1, runs
 
 

@@ -68,3 +68,27 @@ def test_effective_sample_size_of_white_and_correlated_residuals():
     n_red, rho_red = effective_n(ar1_noise(rng, 4000, 1.0, 0.9))
     assert rho_red == pytest.approx(0.9, abs=0.03)
     assert n_red == pytest.approx(4000 * 0.1 / 1.9, rel=0.3)
+
+
+def test_the_diagnosis_names_what_its_models_leave_undetermined():
+    # the diagnosis' own batch Jacobian into the same rule gives the fit's intervals; a second
+    # load path whose gap (1 m, its bound) the 0.5 m crush never closes determines nothing
+    from mkm_ros.diagnosis.effects.load_path import SecondLoadPath
+    from mkm_ros.diagnosis.model import ExtendedModel
+    from mkm_ros.diagnosis.refit import identifiability
+    t, a, x, _ = two_mass_barrier(M_BODY, M_FRONT, K_TRUE, C_TRUE, V0, 0.12, 1e-3)
+    noise = ar1_noise(np.random.default_rng(3), t.size, NOISE * np.abs(a).max(), RHO)
+    problem = _problem(a + noise, t, x)
+    pol = least_squares_polish(problem.residuals, problem.space, np.array([[K_TRUE, C_TRUE]]),
+                               PolishOptions(max_iterations=40))
+    fitted = identify_fit(problem, pol)
+    linear = identifiability(ExtendedModel(problem, ()), pol.x)
+    assert linear.undetermined == [] and [p.name for p in linear.parameters] == ['k1', 'c1']
+    for mine, theirs in zip(linear.parameters, fitted.parameters):
+        assert mine.value == pytest.approx(theirs.value, rel=1e-9)
+        assert mine.sigma_z == pytest.approx(theirs.sigma_z, rel=0.15)
+    model = ExtendedModel(problem, (SecondLoadPath(),))
+    ident = identifiability(model, model.vector(pol.x, {'second_load_path': [1.0, 1e6]}))
+    assert ident.undetermined == ['second_load_path.gap_m', 'second_load_path.stiffness_N_per_m']
+    gap, k2 = ident.parameters[2:]
+    assert gap.on_bound and not k2.on_bound and k2.width_decades > 100  # unseen, not bounded

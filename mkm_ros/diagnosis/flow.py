@@ -39,7 +39,7 @@ from mkm_ros.diagnosis.floor import measure_floor
 from mkm_ros.diagnosis.judge import AMBIGUOUS_BIC, compare, judge, verdict
 from mkm_ros.diagnosis.model import (DEFAULT_SUBSTEPS, ExtendedModel, body_curve, data_cfc,
                                      simulate_models)
-from mkm_ros.diagnosis.refit import refit, swarm_starts
+from mkm_ros.diagnosis.refit import identifiability, refit, swarm_starts
 from mkm_ros.diagnosis.result import Candidate, DiagnosisResult
 from mkm_ros.diagnosis.scales import anchor_chain, probe_scales, too_short, uniform_chain
 from mkm_ros.errors import InputError
@@ -123,6 +123,11 @@ def run_diagnosis(problem, *, effects=None, substeps: int = DEFAULT_SUBSTEPS, ba
     clock['discovery_s'] = time.perf_counter() - t0
 
     after = _accept(chosen, singles, problem, noise, times, floor)
+    t0 = time.perf_counter()
+    for cand in (reference, chosen):  # which parameters the data determine, before and after
+        if cand is not None and cand.identifiability is None:
+            cand.identifiability = identifiability(cand.model, cand.x)
+    clock['identifiability_s'] = time.perf_counter() - t0
     status, message = verdict(before, after, chosen, singles, reference, ambiguous, floor,
                               anchor)
     clock['total_s'] = time.perf_counter() - start

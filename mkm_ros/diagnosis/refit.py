@@ -23,7 +23,9 @@ from typing import Callable
 import numpy as np
 
 from mkm_ros.diagnosis.model import simulate_models
+from mkm_ros.fitting.identify import Identifiability, identify, signal_blocks
 from mkm_ros.fitting.pso import PsoOptions, Swarm
+from mkm_ros.fitting.space import SearchSpace
 
 ITERATIONS = 24
 PRUNE = ((2, 3), (5, 1))
@@ -215,3 +217,18 @@ def refit(models, starts, *, iterations: int = ITERATIONS, prune=PRUNE,
         best = min((s for s in every if s.model == i), key=lambda s: s.cost)
         out.append((m.to_original(best.z), best.cost))
     return out
+
+
+def identifiability(model, x) -> Identifiability:
+    """Which parameters of ``model`` the data determine at its fitted ``x`` (SI, (D,)).
+
+    The forward-difference Jacobian of the refit (one batch run of D perturbed sets) into
+    ``fitting.identify``, the rule ``mkm fit`` reports with: each objective signal counts with
+    its residual's N_eff, a parameter is undetermined when its 95 % interval spans more than a
+    decade or it sits on a bound. Effect parameters are named ``effect.param``.
+    """
+    start = _init([model], [np.atleast_2d(x)])[0]
+    _jacobians([model], [start])
+    return identify(start.jac, start.resid, model.to_original(start.z),
+                    SearchSpace.of(model.lower, model.upper, model.log_space), model.names,
+                    signal_blocks(model.problem.objective))

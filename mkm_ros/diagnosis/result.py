@@ -38,6 +38,8 @@ class Candidate:
     accepted: bool = False
     switched_off: bool = False  # nothing beat the effect switched off: it is the reference
     reasons: list[str] = field(default_factory=list)
+    # which parameters the data determine at x (fitting.identify); the reference and the chosen
+    identifiability: object | None = None
 
     @property
     def name(self) -> str:
@@ -142,13 +144,14 @@ class DiagnosisResult:
                     pso_parameters=getattr(self.baseline, 'pso_parameters',
                                            self.baseline.parameters), signals=ref.signals,
                     held_out=ref.held_out, held_out_anchor=ref.held_anchor,
+                    identifiability=_ident(ref),
                     note='best linear chain found anywhere in the diagnosis, polished; '
                          'pso_error: the PSO fit alone; held_out_anchor: the single-mass '
                          "anchor's held-out RMSE, the looser of it and held_out is the "
                          "candidates' yardstick")
         ext = dict(fin.metrics, error=fin.error, effects=self.identified_effects,
                    effect_params=fin.effect_params(), parameters=fin.model.parameters(fin.x),
-                   signals=fin.signals, held_out=fin.held_out,
+                   signals=fin.signals, held_out=fin.held_out, identifiability=_ident(fin),
                    error_change_pct=100.0 * (fin.error / ref.error - 1.0))
         return {
             'status': self.status, 'message': self.message,
@@ -176,3 +179,7 @@ class DiagnosisResult:
             'pso': {'particles': self.problem.pso.particles,
                     'iterations': self.problem.pso.iterations, 'seed': self.problem.pso.seed},
         }
+
+
+def _ident(cand: Candidate) -> dict | None:
+    return None if cand.identifiability is None else cand.identifiability.to_json()

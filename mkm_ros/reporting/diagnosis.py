@@ -80,6 +80,7 @@ def summary_lines(result) -> list[str]:
                 out.append(f'  {eff}.{name} = {p["value"]:.4g} {p["unit"]}  ({p["meaning"]})')
     if result.discovered:
         out.append(f'discovered law: {result.discovered["formula_text"]}')
+    out += identified_lines(result)
     out.append(f"{'':<40}{'before':>12}{'after':>12}{'data':>10}")
     for label, b, e, d in figures(result):
         out.append(f'{label:<40}{_num(b):>12}{_num(e):>12}{_num(d):>10}')
@@ -185,6 +186,19 @@ def write_report(result, folder) -> list[str]:
     return [str(md)] + files
 
 
+def identified_lines(result) -> list[str]:
+    """One line per model (before, after): how many parameters the data leave undetermined."""
+    out = []
+    for label, cand in (('linear chain', result.reference), ('extended', result.extended)):
+        ident = None if cand is None else cand.identifiability
+        if ident is not None:
+            names = ident.undetermined
+            out.append(f'undetermined parameters, {label}: {len(names)} of '
+                       f'{len(ident.parameters)} ({", ".join(names) or "none"}; 95 % interval '
+                       'wider than a decade, or on a bound)')
+    return out
+
+
 def markdown(result, images: list[str]) -> str:
     """Return the Markdown report of ``result`` referring to ``images``."""
     lines = [f'# Diagnosis of {Path(result.problem.acd.source).name}', '',
@@ -200,6 +214,7 @@ def markdown(result, images: list[str]) -> str:
               for label, b, e, d in figures(result)]
     lines += ['', f'Before: the best linear chain found anywhere ({result.reference.error:.3f} '
                   f'm/s²; the PSO fit alone {_pso_error(result):.3f}).']
+    lines += [''] + [f'{line[0].upper()}{line[1:]}.' for line in identified_lines(result)]
     if result.extended is not None:
         lines += ['', '## Identified effects', '']
         for e in result.extended.effects:
