@@ -21,7 +21,7 @@ SEED = int(os.environ.get('MKM_BLIND_SEED', CI_SEED))
 WRONG_AT_CI_SEED = {
     'plateau_5m': 'explained crush_force_plateau+rate_dependent_damping: a pair for one effect',
     'closing_gap_6m': 'none_needed: the chain absorbs the closing gap to the floor',
-    'strain_rate_5m': 'partially_explained time_offset instead of rate_dependent_damping',
+    'strain_rate_5m': 'unexplained: rate_dependent_damping ends on its exponent bound',
     'power_damper_6m': 'none_needed: the chain absorbs the power-law damper to the floor',
     'trigger_early_8m_g': 'none_needed: a soft chain element absorbs the trigger delay',
     'tearing_mount_5m': 'none_needed: the tear is absorbed to the floor (outside case)',
@@ -65,8 +65,9 @@ def test_blind_case_gets_its_verdict(case, tmp_path, capsys):
 
 # issue 10: the verdict must not change with v0 +0.1 %, the mass -0.1 % or another PSO seed.
 # Checked on six cases the method gets right at the CI seed: a null, three library effects, two
-# outside cases (all 19 cost 4x the suite's blind time: benchmarks/bench_blind.py --perturb runs
-# them); marked where a perturbation changes it at seed 1 (bench_blind --perturb: 15 of 19 stay)
+# outside cases (all 20 cost 4x the suite's blind time: benchmarks/bench_blind.py --perturb runs
+# them); marked where a perturbation changes it at seed 1 (bench_blind --perturb: 15 of the 19
+# before trigger_late_6m stay)
 PERTURBED = ('null_6m_14ms_g', 'plastic_9m_g', 'trigger_early_5m', 'engine_wall_7m',
              'power_law_4m', 'floor_pan_mode_6m')
 FRAGILE_AT_CI_SEED = {

@@ -92,7 +92,8 @@ def test_element_laws_do_what_their_docstring_says():
     assert 1e5 - back == pytest.approx(0.9 * 20 * 1e6 * 0.001 + 0.1 * 1e6 * 0.001, rel=1e-6)
 
 
-@pytest.mark.parametrize('name', ['null_4m_12ms', 'plateau_7m_g', 'trigger_early_5m'])
+@pytest.mark.parametrize('name', ['null_4m_12ms', 'plateau_7m_g', 'trigger_early_5m',
+                                  'trigger_late_6m'])
 def test_the_record_is_sampled_triggered_and_noisy_as_asked(name, tmp_path):
     case = by_name(name)
     out = cases.generate(case, 1, tmp_path / 'c.csv')

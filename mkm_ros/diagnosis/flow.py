@@ -113,8 +113,7 @@ def run_diagnosis(problem, *, effects=None, substeps: int = DEFAULT_SUBSTEPS, ba
 
     t0 = time.perf_counter()
     discovered = None
-    # a before at the floor and white needs no law of its own: the library's effects were
-    # still tried (a loosely measured floor tests with little power, a named effect with more)
+    # a white before at the floor needs no law (the library was tried: a loose floor tests less)
     if chosen is None and not ambiguous and before.structured:
         law, discovered = _discovery(linear, reference, n_eff, progress)
         if law is not None:
@@ -123,11 +122,7 @@ def run_diagnosis(problem, *, effects=None, substeps: int = DEFAULT_SUBSTEPS, ba
     clock['discovery_s'] = time.perf_counter() - t0
 
     after = _accept(chosen, singles, problem, noise, times, floor)
-    t0 = time.perf_counter()
-    for cand in (reference, chosen):  # which parameters the data determine, before and after
-        if cand is not None and cand.identifiability is None:
-            cand.identifiability = identifiability(cand.model, cand.x)
-    clock['identifiability_s'] = time.perf_counter() - t0
+    _identify((reference, chosen), clock)
     status, message = verdict(before, after, chosen, singles, reference, ambiguous, floor,
                               anchor)
     clock['total_s'] = time.perf_counter() - start
@@ -135,6 +130,15 @@ def run_diagnosis(problem, *, effects=None, substeps: int = DEFAULT_SUBSTEPS, ba
                            candidates=candidates, extended=chosen, status=status,
                            message=message, ambiguous=[c.name for c in ambiguous],
                            discovered=discovered, **context)
+
+
+def _identify(cands, clock: dict) -> None:
+    """Set which parameters the data determine on each candidate (None: skipped), timed."""
+    t0 = time.perf_counter()
+    for cand in cands:
+        if cand is not None and cand.identifiability is None:
+            cand.identifiability = identifiability(cand.model, cand.x)
+    clock['identifiability_s'] = time.perf_counter() - t0
 
 
 def _measure(problem, reference: Candidate):

@@ -11,6 +11,10 @@ single refitted with the same effort) only if all hold:
   mode pinned at its lowest frequency is a low-pass filter reshaping the pulse, not a mode);
 - an effect with a signature in the residual finds it there (``signature``: a structural
   mode needs the residual it explains to peak at its frequency);
+- a first contact before t = 0 (a time offset below 0) fits the record before t = 0 better
+  than contact at t = 0, by a chi-square change of MAX_DELTA_BIC or less (``pretrigger``): the
+  pulse it puts under way there must be in the data, or the offset may stand in for a chain
+  whose body feels the barrier sooner;
 - the held-out signal (the barrier force when the data have it and the objective does not fit
   it) gets no worse than HELD_OUT_TOLERANCE of its data RMS: the same normalisation as the
   multi-signal objective (fitting.objective), so the tolerance does not shrink or grow with how
@@ -33,6 +37,7 @@ from __future__ import annotations
 
 import numpy as np
 
+from mkm_ros.diagnosis.pretrigger import contact_misfit
 from mkm_ros.fitting.space import ON_BOUND_FRACTION
 
 MIN_GAIN = 0.10
@@ -80,6 +85,25 @@ def signature_misses(cand, before) -> list[str]:
     return out
 
 
+def contact_misses(cand, before) -> list[str]:
+    """Say why the record before t = 0 does not show the candidate's contact before it, if so.
+
+    ``pretrigger.contact_misfit``: a time offset below 0 must fit the record before t = 0
+    better than contact at t = 0 does, by a chi-square change of MAX_DELTA_BIC or less.
+    """
+    found = contact_misfit(cand, None if before is None else before.noise)
+    if found is None:
+        return []
+    head = f'time_offset.offset_s = {1e3 * found["offset_s"]:.2f} ms, a contact before t = 0'
+    if found['delta_chi2'] is None:
+        return [f'{head}: no record before t = 0 with a noise level shows it']
+    if found['delta_chi2'] <= MAX_DELTA_BIC:
+        return []
+    return [f'{head}: the record before t = 0 does not show it (chi-square '
+            f'{found["delta_chi2"]:+.1f} on N_eff {found["n_eff"]:.0f} against contact at t = 0, '
+            f'needs {MAX_DELTA_BIC:+.0f} or less)']
+
+
 def judge(cand, ref, n_eff: float, before=None) -> tuple[bool, list[str]]:
     """Return (accepted, reasons): whether ``cand`` clearly improves on ``ref``.
 
@@ -96,7 +120,7 @@ def judge(cand, ref, n_eff: float, before=None) -> tuple[bool, list[str]]:
         ok = False
         reasons.append(f'BIC {dbic:+.1f} against {ref.name} on N_eff = {n_eff:.0f} for {extra} '
                        f'extra parameter(s), needs {MAX_DELTA_BIC:+.0f} or less')
-    hits = bound_hits(cand) + signature_misses(cand, before)
+    hits = bound_hits(cand) + signature_misses(cand, before) + contact_misses(cand, before)
     if hits:
         ok = False
         reasons.append('; '.join(hits) + ': the data do not show this effect')

@@ -25,7 +25,8 @@ class Acquisition:
 
     Sample rate (Hz), pre-trigger (s), record after t = 0 (s), noise std after the channel
     filter as a share of the peak |a|, ADC step (g), channel corner (Hz), trigger delay: the
-    first contact happens delay_s after the record's t = 0.
+    first contact happens delay_s after the record's t = 0 (before it where negative: a trigger
+    that fires late).
     """
 
     rate_hz: float

@@ -63,6 +63,8 @@ CASES = (
          'time_offset'),
     Case('trigger_early_8m_g', 'library', 8, 2200.0, 11.0, 12500.0, 0.040, 0.04, 'delay',
          'time_offset', accel_in_g=True),
+    Case('trigger_late_6m', 'library', 6, 1750.0, 13.5, 12500.0, 0.040, 0.02, 'late',
+         'time_offset'),
     Case('floor_pan_mode_6m', 'outside', 6, 1600.0, 15.0, 20000.0, 0.030, 0.02, 'mode',
          allowed=('structural_mode',)),
     Case('tearing_mount_5m', 'outside', 5, 1750.0, 14.0, 12500.0, 0.040, 0.02, 'detach',
@@ -144,8 +146,9 @@ def _effect(case: Case, veh: truth.Vehicle, acq, quarter: float, rng) -> tuple[d
         return ({'damp_pow': law.damp_pow},
                 {'rate_exponent': (max(0.0, law.damp_pow.min() - 1.6),
                                    law.damp_pow.max() - 1.0 + 0.6)})
-    if case.effect == 'delay':
-        acq.delay_s = float(rng.uniform(0.008, 0.014))
+    if case.effect in ('delay', 'late'):  # the trigger fires before / after first contact
+        acq.delay_s = float(rng.uniform(0.008, 0.014) if case.effect == 'delay'
+                            else -rng.uniform(0.004, 0.010))
         return ({'delay_s': acq.delay_s},
                 {'offset_s': (acq.delay_s - 0.0015, acq.delay_s + 0.0015)})
     return _outside(case, veh, quarter, force, travel, rng)

@@ -1,0 +1,67 @@
+"""The record before t = 0 as evidence on first contact.
+
+A time offset tau < 0 says the car touched the barrier |tau| before the data's t = 0 (SAE J211
+time zero is first contact). The pulse would then be under way in the record before t = 0. A
+model with such an offset predicts that record: its own pulse from contact, zero before it,
+smeared by the data channel's phaseless filter (``signals.cfc.filter_model_pulse`` pads the
+same way). ``contact_misfit`` compares that prediction with the same model at tau = 0, whose
+record before t = 0 holds only the filter's smear of its onset, as a chi-square on the
+record's effective samples: Δχ² = N_eff · (mean (a - y_tau)² - mean (a - y_0)²) / σ², with σ
+the noise of the pre-trigger record (``residual.estimate_noise``) and N_eff its length times
+the channel's 2 f_3dB independent samples per second. The judge (``judge.contact_misses``)
+accepts an early contact only where the record supports it, Δχ² at most MAX_DELTA_BIC (-10):
+a chain whose body feels the barrier only milliseconds after its front touches it puts almost
+nothing there, so an offset below 0 can stand in for a faster front of the chain (a slow
+onset fitted by an earlier clock) and is no trigger error the data show.
+"""
+from __future__ import annotations
+
+import numpy as np
+
+from mkm_ros.diagnosis.residual import PRE_TRIGGER_GUARD_START
+from mkm_ros.signals.cfc import cfc_filter
+
+OFFSET = 'time_offset.offset_s'
+
+
+def contact_misfit(cand, noise) -> dict | None:
+    """How much worse the record before t = 0 fits with the candidate's early contact.
+
+    ``cand``: a diagnosis Candidate; ``noise``: residual.Noise of the data. Returns
+    {'offset_s', 'delta_chi2', 'n_eff', 'window_s'}, or None where there is nothing to judge:
+    no time offset below 0, no pre-trigger record, or no noise level measured on it.
+    """
+    if not any(e.name == 'time_offset' for e in cand.effects):
+        return None
+    model = cand.model
+    i = model.names.index(OFFSET)
+    tau = float(cand.x[i])
+    if tau >= 0.0:
+        return None
+    problem = model.problem
+    t_d, a_d = np.asarray(problem.acd.t_s, float), np.asarray(problem.acd.accel_mps2, float)
+    cfc = problem.target.signals['body_accel'].cfc
+    dt = problem.scenario.dt_s
+    lead = int(np.ceil(2.0 / (cfc * dt))) if cfc else 0
+    lead += int(np.ceil(-tau / dt)) + 1
+    pre = (t_d < 0.0) & (t_d >= -lead * dt) & np.isfinite(a_d)
+    if cfc:
+        pre &= t_d > t_d[0] + PRE_TRIGGER_GUARD_START / cfc  # the data filter's start-up
+    if pre.sum() < 3 or noise is None or not noise.rms_mps2:
+        return {'offset_s': tau, 'delta_chi2': None, 'n_eff': 0.0, 'window_s': 0.0}
+    x0 = np.array(cand.x, float)
+    x0[i] = 0.0
+    sim = model.simulate(x0[None])
+    t_m, a_m = sim.t_s, sim.a[0, :, 0]
+    grid = dt * np.arange(-lead, t_m.size)
+    preds = np.array([np.interp(grid - shift, t_m, a_m, left=0.0) for shift in (tau, 0.0)])
+    if cfc:
+        preds = cfc_filter(preds, dt, cfc, name='model response')
+    y_tau, y_0 = (np.interp(t_d[pre], grid, p) for p in preds)
+    window = float(-t_d[pre][0])
+    per_second = noise.n_eff / (noise.n * dt)  # independent samples per second of the channel
+    n_eff = max(1.0, min(float(pre.sum()), window * per_second))
+    a = a_d[pre]
+    change = np.mean((a - y_tau) ** 2) - np.mean((a - y_0) ** 2)
+    return {'offset_s': tau, 'delta_chi2': float(n_eff * change / noise.rms_mps2 ** 2),
+            'n_eff': n_eff, 'window_s': window}

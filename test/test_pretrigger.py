@@ -1,0 +1,64 @@
+"""A contact before t = 0 must show in the record before t = 0 (diagnosis.pretrigger, judge).
+
+Data from test/kelvin_truth.py (blind): a two-mass car whose body feels the barrier at once
+(its damper), recorded from 30 ms before contact, with the data's clock set so that contact
+falls at t = 0 (a quiet record before it) or 6 ms before t = 0 (a trigger that fires late).
+"""
+from types import SimpleNamespace
+
+import numpy as np
+import pytest
+
+from kelvin_truth import ar1_noise, two_mass_barrier
+from mkm_ros.config import load_settings
+from mkm_ros.data.acd import AcdData
+from mkm_ros.diagnosis.effects.timing import TimeOffset
+from mkm_ros.diagnosis.judge import MAX_DELTA_BIC, contact_misses
+from mkm_ros.diagnosis.model import ExtendedModel
+from mkm_ros.diagnosis.pretrigger import contact_misfit
+from mkm_ros.diagnosis.residual import estimate_noise
+from mkm_ros.fitting.problem import build_problem
+
+M_BODY, M_FRONT, K, C, V0, DT = 1420.0, 240.0, 8.7e5, 2.2e4, 13.2, 1e-4
+PRE = 300  # samples before contact: 30 ms
+
+
+def _record(contact_s: float, pre: int = PRE):
+    """(model, noise) of the truth on a clock where first contact is at contact_s."""
+    t, a, x, _ = two_mass_barrier(M_BODY, M_FRONT, K, C, V0, 0.15, DT)
+    t = np.concatenate([DT * np.arange(-pre, 0), t]) + contact_s
+    a = np.concatenate([np.zeros(pre), a])
+    a = a + ar1_noise(np.random.default_rng(5), a.size, 0.01 * np.abs(a).max(), 0.5)
+    x = np.concatenate([np.zeros(pre), x])
+    acd = AcdData(t, a, x, V0, M_BODY + M_FRONT, {}, 'two-mass truth')
+    problem = build_problem(load_settings(None, {
+        'model.preset': 'two_mass', 'model.masses_kg': [M_BODY, M_FRONT],
+        'model.scale_to_test_mass': False, 'k1': K, 'c1': C}), acd)
+    n = int(problem.target.mask.sum())
+    return ExtendedModel(problem, (TimeOffset(),)), estimate_noise(acd, problem.scenario.dt_s, n)
+
+
+def _cand(model, offset_s):
+    return SimpleNamespace(model=model, effects=model.effects,
+                           x=model.vector([K, C], {'time_offset': [offset_s]}))
+
+
+def test_a_late_trigger_shows_in_the_record_before_t0_and_a_quiet_record_refutes_it():
+    late, noise = _record(-0.006)
+    found = contact_misfit(_cand(late, -0.006), noise)
+    assert found['delta_chi2'] < MAX_DELTA_BIC and found['offset_s'] == pytest.approx(-0.006)
+    assert contact_misses(_cand(late, -0.006), SimpleNamespace(noise=noise)) == []
+    quiet, noise = _record(0.0)
+    found = contact_misfit(_cand(quiet, -0.006), noise)
+    assert found['delta_chi2'] > -MAX_DELTA_BIC  # the pulse it puts there is not in the data
+    why = contact_misses(_cand(quiet, -0.006), SimpleNamespace(noise=noise))
+    assert len(why) == 1 and 'does not show it' in why[0] and '-6.00 ms' in why[0]
+    assert contact_misfit(_cand(quiet, 0.003), noise) is None  # contact after t = 0: no claim
+
+
+def test_without_a_record_before_t0_an_early_contact_has_no_support():
+    model, noise = _record(0.0, pre=0)
+    found = contact_misfit(_cand(model, -0.004), noise)
+    assert found['delta_chi2'] is None
+    why = contact_misses(_cand(model, -0.004), SimpleNamespace(noise=noise))
+    assert len(why) == 1 and 'no record before t = 0' in why[0]
