@@ -187,3 +187,57 @@ def test_each_local_swarm_draws_from_its_own_stream():
     beside = swarm_starts([a, b], [rows_a, rows_b], 3)
     assert np.array_equal(alone, beside[1])
     assert not np.array_equal(swarm_starts([b], [rows_b], 4)[0], alone)  # the seed still counts
+
+
+def test_the_own_chain_is_an_lm_track_of_its_own(monkeypatch):
+    # pruned apart from the common starts: a start far from the reference's basin may begin
+    # worse than its rows and end far below them
+    import pytest
+
+    from mkm_ros.config import default_config_path, load_settings
+    from mkm_ros.data.load import load_acd
+    from mkm_ros.diagnosis import flow, get
+    from mkm_ros.diagnosis.model import ExtendedModel
+    from mkm_ros.diagnosis.scales import uniform_chain
+    from mkm_ros.fitting.problem import build_problem
+
+    class Captured(Exception):
+        pass
+
+    def capture(models, starts, **kwargs):
+        raise Captured(models, starts)
+
+    monkeypatch.setattr(flow, 'swarm_starts',
+                        lambda models, starts, *a: [np.vstack([s[:1], s]) for s in starts])
+    monkeypatch.setattr(flow, 'refit', capture)
+    problem = build_problem(load_settings(default_config_path()), load_acd())
+    linear = ExtendedModel(problem, (), 4)
+    path, plastic = get('second_load_path'), get('plastic_unloading')
+    scales = {'crush_m': 0.6, 'mean_force_N': 3.0e5, 'restitution': 0.2}
+    with pytest.raises(Captured) as got:
+        flow._fit_singles(linear, SimpleNamespace(x=problem.x_init), (path, plastic), scales,
+                          None)
+    models, starts = got.value.args
+    assert [m.name for m in models] == ['second_load_path', 'plastic_unloading',
+                                        'second_load_path']
+    own = np.clip(path.start_chain(problem.chain, uniform_chain(problem)), problem.lower,
+                  problem.upper)
+    want = np.array([models[0].vector(own, {path.name: p}) for p in path.probes(scales)])
+    assert np.allclose(starts[2], want)
+    assert not any(np.allclose(row, w) for row in starts[0] for w in want)
+    assert len(starts[0]) == 1 + 1 + len(want) + 1  # the swarm's best, off, probes, uniform
+    assert len(starts[1]) == 1 + 1 + len(plastic.probes(scales)) + 1
+
+
+def test_the_load_path_is_found_with_the_load_cells_fitted_too():
+    # the bundled test, barrier force in the objective: the own chain's starts begin at 77-94
+    # against the reference rows' 58.6 and end at 45.9; pruned with them they were lost
+    from mkm_ros.config import default_config_path, load_settings
+    from mkm_ros.data.load import load_acd
+    from mkm_ros.diagnosis import run_diagnosis
+    from mkm_ros.fitting.problem import build_problem
+    problem = build_problem(load_settings(default_config_path(),
+                                          {'objective.weights.barrier_force': 1.0}), load_acd())
+    d = run_diagnosis(problem)
+    path = next(c for c in d.candidates if c.name == 'second_load_path')
+    assert path.error < 0.85 * d.reference.error and not path.switched_off

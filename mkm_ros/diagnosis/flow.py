@@ -13,17 +13,19 @@
 3. Candidates: every library effect is fitted in the chain from its starts (the reference with
    the effect off and at its probes, the uniform chain and the anchor's chain at its first
    probe, an effect's own chain at every probe: a load path's crumple zone ahead of the
-   engine), all at once. An
-   extended model that nothing moves beyond the effect switched off *is* the reference: every
-   extended model nests the linear chain and never ends worse than it.
-4. Judge (diagnosis.judge): gain, BIC on N_eff, held-out signals. Singles that contest the
-   choice (BIC within CONTESTED x AMBIGUOUS_BIC of the best) are refitted once more each with
-   the same effort; then the lowest BIC is chosen, ambiguous if another is within
+   engine, an LM track of its own), all at once. An extended model that nothing moves beyond
+   the effect switched off *is* the reference: every extended model nests the linear chain
+   and never ends worse than it.
+4. Judge (diagnosis.judge): gain, BIC on N_eff, bounds, signatures, a contact before t = 0
+   only where the record before it shows one (diagnosis.pretrigger), held-out signals. Singles
+   that contest the choice (BIC within CONTESTED x AMBIGUOUS_BIC of the best) are refitted once
+   more each with the same effort; then the lowest BIC is chosen, ambiguous if another is within
    AMBIGUOUS_BIC. A second effect must beat the single refitted with the same effort
    (``pairs``).
 5. Discovery (diagnosis.discovery): when no effect is accepted and the residual is above the
    floor, a sparse force law fitted to the data's own force-crush curve, judged the same way.
-6. Verdict (diagnosis.judge.verdict), with the single-mass bilinear anchor beside it.
+6. Verdict (diagnosis.judge.verdict), with the single-mass bilinear anchor beside it, and
+   which parameters the data determine, before and after (refit.identifiability).
 """
 from __future__ import annotations
 
@@ -271,11 +273,15 @@ def _fit_singles(linear, reference: Candidate, effects, scales, progress,
 
     The reference (effect off and at its probes), the uniform chain and the anchor's chain (at the
     first probe; an unloading ratio at the anchor's), the effect's own chain (``start_chain``, at
-    every probe), each model's short swarm, then all models refitted in one batch LM.
+    every probe), each model's short swarm, then all models refitted in one batch LM. The own
+    chain's starts are an LM track of their own, pruned apart from the others (``refit``'s
+    successive halving keeps the best few of each track): a start far from the reference's
+    basin may begin worse than the reference's rows and still end far below them (the bundled
+    test's load path with the barrier force fitted as well: 77-94 against 58.6, ending at 45.9).
     """
     uniform = uniform_chain(linear.problem)
     from_anchor = anchor_chain(linear.problem, anchor)
-    models, starts = [], []
+    models, starts, owns = [], [], []
     for e in effects:
         mdl = linear.with_effects((e,))
         probes = e.probes(scales)
@@ -285,7 +291,10 @@ def _fit_singles(linear, reference: Candidate, effects, scales, progress,
         own = e.start_chain(linear.problem.chain, uniform)
         if own is not None:  # the effect's own chain, at every probe
             own = np.clip(own, linear.problem.lower, linear.problem.upper)
+            owns.append((len(rows) + 1, len(probes)))  # its rows behind the swarm's best
             rows += [mdl.vector(own, {e.name: p}) for p in probes]
+        else:
+            owns.append((0, 0))
         if from_anchor is not None:
             first = np.array(probes[0], float)
             if 'unload_ratio' in e.param_names:
@@ -295,8 +304,18 @@ def _fit_singles(linear, reference: Candidate, effects, scales, progress,
         models.append(mdl)
         starts.append(np.array(rows))
     starts = swarm_starts(models, starts, linear.problem.pso.seed, progress, 'candidates (swarm)')
-    fits = refit(models, starts, progress=progress, label='candidates')
-    return _make(models, [x for x, _ in fits])
+    own_rows = {i: np.arange(at, at + n) for i, (at, n) in enumerate(owns) if n}
+    tracks = sorted(own_rows)
+    common = [np.delete(rows, own_rows[i], axis=0) if i in own_rows else rows
+              for i, rows in enumerate(starts)]
+    fits = refit(models + [models[i] for i in tracks],
+                 common + [starts[i][own_rows[i]] for i in tracks], progress=progress,
+                 label='candidates')
+    best = fits[:len(models)]
+    for j, i in enumerate(tracks):  # the better end of the two tracks
+        if fits[len(models) + j][1] < best[i][1]:
+            best[i] = fits[len(models) + j]
+    return _make(models, [x for x, _ in best])
 
 
 def _nest(cand: Candidate, reference: Candidate) -> None:
