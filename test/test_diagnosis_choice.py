@@ -207,16 +207,19 @@ def test_the_own_chain_is_an_lm_track_of_its_own(monkeypatch):
     def capture(models, starts, **kwargs):
         raise Captured(models, starts)
 
+    best = 7.0  # a sentinel for the swarm's best, which swarm_starts puts first
     monkeypatch.setattr(flow, 'swarm_starts',
-                        lambda models, starts, *a: [np.vstack([s[:1], s]) for s in starts])
+                        lambda models, starts, *a: [np.vstack([np.full_like(s[:1], best), s])
+                                                    for s in starts])
     monkeypatch.setattr(flow, 'refit', capture)
     problem = build_problem(load_settings(default_config_path()), load_acd())
     linear = ExtendedModel(problem, (), 4)
     path, plastic = get('second_load_path'), get('plastic_unloading')
     scales = {'crush_m': 0.6, 'mean_force_N': 3.0e5, 'restitution': 0.2}
+    anchor = {'parameters': {'k_N_per_m': 8e5, 'c_Ns_per_m': 2e3, 'unloading_ratio': 20.0}}
     with pytest.raises(Captured) as got:
         flow._fit_singles(linear, SimpleNamespace(x=problem.x_init), (path, plastic), scales,
-                          None)
+                          None, anchor)
     models, starts = got.value.args
     assert [m.name for m in models] == ['second_load_path', 'plastic_unloading',
                                         'second_load_path']
@@ -225,8 +228,11 @@ def test_the_own_chain_is_an_lm_track_of_its_own(monkeypatch):
     want = np.array([models[0].vector(own, {path.name: p}) for p in path.probes(scales)])
     assert np.allclose(starts[2], want)
     assert not any(np.allclose(row, w) for row in starts[0] for w in want)
-    assert len(starts[0]) == 1 + 1 + len(want) + 1  # the swarm's best, off, probes, uniform
-    assert len(starts[1]) == 1 + 1 + len(plastic.probes(scales)) + 1
+    # the swarm's best, off, probes, uniform, anchor: the common track keeps all but the own
+    assert len(starts[0]) == 1 + 1 + len(want) + 1 + 1 and np.all(starts[0][0] == best)
+    assert len(starts[1]) == 1 + 1 + len(plastic.probes(scales)) + 1 + 1
+    anchor_row = starts[0][-1]
+    assert np.allclose(anchor_row[:6], np.clip(6 * 8e5, problem.lower[:6], problem.upper[:6]))
 
 
 def test_the_load_path_is_found_with_the_load_cells_fitted_too():

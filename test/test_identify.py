@@ -92,3 +92,19 @@ def test_the_diagnosis_names_what_its_models_leave_undetermined():
     assert ident.undetermined == ['second_load_path.gap_m', 'second_load_path.stiffness_N_per_m']
     gap, k2 = ident.parameters[2:]
     assert gap.on_bound and not k2.on_bound and k2.width_decades > 100  # unseen, not bounded
+
+
+def test_a_signed_parameter_is_judged_by_the_size_of_its_ends():
+    # a time offset of -6.0 ms known to +-0.6 ms is determined; one whose interval holds 0 is not
+    rng = np.random.default_rng(2)
+    jac = np.column_stack([rng.normal(size=400), rng.normal(size=400)])
+    residual = rng.normal(scale=1.0, size=400)
+    space = SearchSpace.of([-0.02, -0.02], [0.02, 0.02], [False, False])
+    scale = np.array([0.3e-3, 3e-3]) * np.sqrt(np.sum(jac ** 2, axis=0))  # sigma 0.3, 3 ms
+    ident = identify(jac / scale, residual, np.array([-0.006, -0.002]), space,
+                     ['sharp', 'loose'], {'body_accel': slice(0, 400)})
+    sharp, loose = ident.parameters
+    assert sharp.low < sharp.value < sharp.high < 0.0 and sharp.determined
+    assert sharp.width_decades == pytest.approx(np.log10(sharp.low / sharp.high))
+    assert loose.low < 0.0 < loose.high and not loose.determined
+    assert 'unbounded' in loose.reason

@@ -8,6 +8,7 @@ from types import SimpleNamespace
 
 import numpy as np
 import pytest
+from scipy.signal import butter, filtfilt
 
 from kelvin_truth import ar1_noise, two_mass_barrier
 from mkm_ros.config import load_settings
@@ -23,14 +24,22 @@ M_BODY, M_FRONT, K, C, V0, DT = 1420.0, 240.0, 8.7e5, 2.2e4, 13.2, 1e-4
 PRE = 300  # samples before contact: 30 ms
 
 
-def _record(contact_s: float, pre: int = PRE):
-    """(model, noise) of the truth on a clock where first contact is at contact_s."""
+def _record(contact_s: float, pre: int = PRE, filtered: bool = False):
+    """(model, noise) of the truth on a clock where first contact is at contact_s.
+
+    filtered: the channel through a phaseless 2-pole Butterworth at 100 Hz (scipy's, run
+    forward and back: this file's own stand-in for a CFC 60 channel), stated as CFC 60.
+    """
     t, a, x, _ = two_mass_barrier(M_BODY, M_FRONT, K, C, V0, 0.15, DT)
     t = np.concatenate([DT * np.arange(-pre, 0), t]) + contact_s
     a = np.concatenate([np.zeros(pre), a])
     a = a + ar1_noise(np.random.default_rng(5), a.size, 0.01 * np.abs(a).max(), 0.5)
+    meta = {}
+    if filtered:
+        b, den = butter(2, 100.0, fs=1.0 / DT)
+        a, meta = filtfilt(b, den, a), {'accel_cfc': '60'}
     x = np.concatenate([np.zeros(pre), x])
-    acd = AcdData(t, a, x, V0, M_BODY + M_FRONT, {}, 'two-mass truth')
+    acd = AcdData(t, a, x, V0, M_BODY + M_FRONT, meta, 'two-mass truth')
     problem = build_problem(load_settings(None, {
         'model.preset': 'two_mass', 'model.masses_kg': [M_BODY, M_FRONT],
         'model.scale_to_test_mass': False, 'k1': K, 'c1': C}), acd)
@@ -62,3 +71,28 @@ def test_without_a_record_before_t0_an_early_contact_has_no_support():
     assert found['delta_chi2'] is None
     why = contact_misses(_cand(model, -0.004), SimpleNamespace(noise=noise))
     assert len(why) == 1 and 'no record before t = 0' in why[0]
+
+
+@pytest.mark.parametrize('contact_s, pre', [(-0.006, 300), (-0.012, 200)])
+def test_through_the_channel_filter_a_late_trigger_is_supported_and_a_quiet_record_not(
+        contact_s, pre):
+    # the record's noise is measured before the claimed contact: a pulse under way 12 ms
+    # before t = 0 on a 20 ms pre-trigger does not raise the noise it is judged against
+    late, noise = _record(contact_s, pre, filtered=True)
+    assert late.problem.target.signals['body_accel'].cfc == 60
+    found = contact_misfit(_cand(late, contact_s), noise)
+    assert found['delta_chi2'] < 10 * MAX_DELTA_BIC, found
+    assert found['sigma_mps2'] < 0.2 * noise.rms_mps2  # the whole pre-trigger holds the pulse
+    quiet, noise = _record(0.0, pre, filtered=True)
+    assert contact_misfit(_cand(quiet, contact_s), noise)['delta_chi2'] > -MAX_DELTA_BIC
+
+
+def test_a_contact_before_t0_is_filtered_with_its_own_pulse_before_t0():
+    # the objective's filter gets the model's motion before t = 0 (SimResult.lead_a), not the
+    # zeros of a car still at speed: the truth at its offset then scores at the noise (with
+    # zeros the filter drew a false step at t = 0: about 7.8 m/s² here)
+    late, _ = _record(-0.006, filtered=True)
+    truth = late.vector([K, C], {'time_offset': [-0.006]})
+    assert late.errors(truth[None])[0] < 1.5
+    sim = late.simulate(truth[None])
+    assert sim.lead_a.shape == (1, 6, 2) and np.all(sim.lead_a[0, :, 0] <= 0.0)

@@ -91,12 +91,12 @@ def contact_misses(cand, before) -> list[str]:
     ``pretrigger.contact_misfit``: a time offset below 0 must fit the record before t = 0
     better than contact at t = 0 does, by a chi-square change of MAX_DELTA_BIC or less.
     """
-    found = contact_misfit(cand, None if before is None else before.noise)
-    if found is None:
+    found = None if before is None else contact_misfit(cand, before.noise)
+    if found is None:  # no claim before t = 0, or no data checks asked for (before None)
         return []
     head = f'time_offset.offset_s = {1e3 * found["offset_s"]:.2f} ms, a contact before t = 0'
     if found['delta_chi2'] is None:
-        return [f'{head}: no record before t = 0 with a noise level shows it']
+        return [f'{head}: {found["why"]}']
     if found['delta_chi2'] <= MAX_DELTA_BIC:
         return []
     return [f'{head}: the record before t = 0 does not show it (chi-square '

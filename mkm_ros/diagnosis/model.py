@@ -40,7 +40,8 @@ def body_curve(problem, sim) -> np.ndarray:
     (like the data channel), m/s².
     """
     cfc = problem.target.signals['body_accel'].cfc
-    return problem.objective.model_signal('body_accel', sim.a, None, cfc)
+    return problem.objective.model_signal('body_accel', sim.a, None, cfc,
+                                          getattr(sim, 'lead_a', None))
 
 
 class ExtendedModel:
@@ -146,8 +147,12 @@ def simulate_models(models, xs) -> list[SimResult]:
     out = simulate_chains([m.chain_model for m in models], xs)
     if first.cfc is None:
         return out
-    body = np.vstack([o.a[..., 0] for o in out])
-    body = filter_model_pulse(body, first.scenario.dt_s, first.cfc)
+    dt = first.scenario.dt_s
+    if any(o.lead_a is not None for o in out):  # a contact before t = 0: its own lead each
+        body = np.vstack([filter_model_pulse(o.a[..., 0], dt, first.cfc, None if o.lead_a is None
+                                             else o.lead_a[..., 0]) for o in out])
+    else:
+        body = filter_model_pulse(np.vstack([o.a[..., 0] for o in out]), dt, first.cfc)
     row = 0
     for i, o in enumerate(out):
         a = o.a.copy()

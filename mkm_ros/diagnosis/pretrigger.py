@@ -6,9 +6,10 @@ model with such an offset predicts that record: its own pulse from contact, zero
 smeared by the data channel's phaseless filter (``signals.cfc.filter_model_pulse`` pads the
 same way). ``contact_misfit`` compares that prediction with the same model at tau = 0, whose
 record before t = 0 holds only the filter's smear of its onset, as a chi-square on the
-record's effective samples: Δχ² = N_eff · (mean (a - y_tau)² - mean (a - y_0)²) / σ², with σ
-the noise of the pre-trigger record (``residual.estimate_noise``) and N_eff its length times
-the channel's 2 f_3dB independent samples per second. The judge (``judge.contact_misses``)
+record's effective samples: Δχ² = N_eff · (var (a - y_tau) - var (a - y_0)) / σ² (each up to
+a constant: a bias the zero removal left), with σ the noise of the record before the claimed
+contact and N_eff the window's length times the channel's 2 f_3dB independent samples a
+second. The judge (``judge.contact_misses``)
 accepts an early contact only where the record supports it, Δχ² at most MAX_DELTA_BIC (-10):
 a chain whose body feels the barrier only milliseconds after its front touches it puts almost
 nothing there, so an offset below 0 can stand in for a faster front of the chain (a slow
@@ -18,18 +19,24 @@ from __future__ import annotations
 
 import numpy as np
 
-from mkm_ros.diagnosis.residual import PRE_TRIGGER_GUARD_START
+from mkm_ros.diagnosis.residual import PRE_TRIGGER_GUARD_END, PRE_TRIGGER_GUARD_START
 from mkm_ros.signals.cfc import cfc_filter
 
 OFFSET = 'time_offset.offset_s'
+MIN_SAMPLES = 10  # data samples a window (and the noise before the contact) needs
 
 
 def contact_misfit(cand, noise) -> dict | None:
     """How much worse the record before t = 0 fits with the candidate's early contact.
 
-    ``cand``: a diagnosis Candidate; ``noise``: residual.Noise of the data. Returns
-    {'offset_s', 'delta_chi2', 'n_eff', 'window_s'}, or None where there is nothing to judge:
-    no time offset below 0, no pre-trigger record, or no noise level measured on it.
+    ``cand``: a diagnosis Candidate; ``noise``: residual.Noise of the data (its rate of
+    independent samples, and its level where the record before the claimed contact is too
+    short to measure one). Returns None without a time offset below 0; else {'offset_s',
+    'delta_chi2', 'n_eff', 'window_s', 'sigma_mps2', 'why'}, delta_chi2 None where nothing can
+    show the contact (``why`` says what is missing). σ is measured on the record before the
+    claimed contact (and its filter's smear, PRE_TRIGGER_GUARD_END / CFC), robustly (1.4826
+    MAD), so a pulse under way does not raise the noise it is judged against; each prediction
+    is compared up to a constant (a bias the data's zero removal left).
     """
     if not any(e.name == 'time_offset' for e in cand.effects):
         return None
@@ -42,13 +49,24 @@ def contact_misfit(cand, noise) -> dict | None:
     t_d, a_d = np.asarray(problem.acd.t_s, float), np.asarray(problem.acd.accel_mps2, float)
     cfc = problem.target.signals['body_accel'].cfc
     dt = problem.scenario.dt_s
-    lead = int(np.ceil(2.0 / (cfc * dt))) if cfc else 0
-    lead += int(np.ceil(-tau / dt)) + 1
-    pre = (t_d < 0.0) & (t_d >= -lead * dt) & np.isfinite(a_d)
+    lead = (int(np.ceil(2.0 / (cfc * dt))) if cfc else 0) + int(np.ceil(-tau / dt)) + 1
+    ok = (t_d < 0.0) & np.isfinite(a_d)
     if cfc:
-        pre &= t_d > t_d[0] + PRE_TRIGGER_GUARD_START / cfc  # the data filter's start-up
-    if pre.sum() < 3 or noise is None or not noise.rms_mps2:
-        return {'offset_s': tau, 'delta_chi2': None, 'n_eff': 0.0, 'window_s': 0.0}
+        ok &= t_d > t_d[0] + PRE_TRIGGER_GUARD_START / cfc  # the data filter's start-up
+    pre = ok & (t_d >= -lead * dt)
+    quiet = ok & (t_d < tau - (PRE_TRIGGER_GUARD_END / cfc if cfc else dt))
+    out = {'offset_s': tau, 'delta_chi2': None, 'n_eff': 0.0, 'window_s': 0.0,
+           'sigma_mps2': None, 'why': ''}
+    if pre.sum() < MIN_SAMPLES:
+        return dict(out, why='no record before t = 0 to show it')
+    if quiet.sum() >= MIN_SAMPLES:
+        rest = a_d[quiet] - np.median(a_d[quiet])
+        sigma = 1.4826 * float(np.median(np.abs(rest)))
+    else:
+        sigma = noise.rms_mps2 if noise is not None else None
+    if not sigma:
+        return dict(out, why=f'the record before the contact ({1e3 * (tau - t_d[0]):.1f} ms) '
+                             'is too short to measure its noise')
     x0 = np.array(cand.x, float)
     x0[i] = 0.0
     sim = model.simulate(x0[None])
@@ -62,6 +80,6 @@ def contact_misfit(cand, noise) -> dict | None:
     per_second = noise.n_eff / (noise.n * dt)  # independent samples per second of the channel
     n_eff = max(1.0, min(float(pre.sum()), window * per_second))
     a = a_d[pre]
-    change = np.mean((a - y_tau) ** 2) - np.mean((a - y_0) ** 2)
-    return {'offset_s': tau, 'delta_chi2': float(n_eff * change / noise.rms_mps2 ** 2),
-            'n_eff': n_eff, 'window_s': window}
+    change = np.var(a - y_tau) - np.var(a - y_0)
+    return dict(out, delta_chi2=float(n_eff * change / sigma ** 2), n_eff=n_eff,
+                window_s=window, sigma_mps2=sigma)

@@ -28,7 +28,7 @@ def iso_dict(test: np.ndarray, model: np.ndarray, dt_s: float) -> dict | None:
 
 
 def reported_curves(objective: Objective, target, kind: str, a: np.ndarray,
-                    deformation: np.ndarray) -> dict:
+                    deformation: np.ndarray, lead: np.ndarray | None = None) -> dict:
     """Return {signal: (T,)} model curves of one response, for the signals data and model share.
 
     Scored signals are filtered exactly as the objective filters them. a: (T, N) m/s².
@@ -39,7 +39,8 @@ def reported_curves(objective: Objective, target, kind: str, a: np.ndarray,
             continue
         if name == 'engine_accel' and objective.engine is None:
             continue
-        curves[name] = objective.model_signal(name, a[None], deformation[None], sig.cfc)[0]
+        curves[name] = objective.model_signal(name, a[None], deformation[None], sig.cfc,
+                                              None if lead is None else lead[None])[0]
     return curves
 
 
@@ -59,14 +60,15 @@ def signal_metrics(objective: Objective, target, curves: dict, dt_s: float) -> d
 
 
 def metrics_of(objective: Objective, target, kind: str, v0_mps: float, dt_s: float,
-               a: np.ndarray, deformation: np.ndarray, stable: bool = True) -> dict:
+               a: np.ndarray, deformation: np.ndarray, stable: bool = True,
+               lead: np.ndarray | None = None) -> dict:
     """Return every reported figure of one response.
 
     a: (T, N) accelerations (m/s², unfiltered), deformation: (T,) m. The figures: error
     (objective, m/s²), per-signal RMSE and ISO/TS 18571, Table 3 style peak % errors and
     crash-pulse metrics of the body acceleration, model and data.
     """
-    curves = reported_curves(objective, target, kind, a, deformation)
+    curves = reported_curves(objective, target, kind, a, deformation, lead)
     scored = {n: curves[n][None] for n in objective.names}
     err = float(objective.errors_of(scored, np.array([stable]))[0])
     m = target.mask
@@ -103,7 +105,8 @@ def evaluate(problem, sim, index: int = 0) -> dict:
                                 sim.body_accel_mps2[index], sim.deformation_m[index])
     return metrics_of(problem.objective, problem.target, problem.scenario.kind, problem.v0_mps,
                       problem.scenario.dt_s, sim.a[index], sim.deformation_m[index],
-                      bool(sim.stable[index]))
+                      bool(sim.stable[index]),
+                      None if getattr(sim, 'lead_a', None) is None else sim.lead_a[index])
 
 
 def response_metrics(target, v0_mps: float, dt_s: float, body_accel: np.ndarray,

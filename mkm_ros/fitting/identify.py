@@ -13,7 +13,9 @@ does not see (eigenvalues below 1e-12 of the largest) get a variance 1e12 times 
 best-seen one.
 
 A parameter is **undetermined** when its 95 % interval spans more than a decade (|z ± 1.96
-sigma_z| wider than 1 in log10), or when it ends on a search bound (the data would move it out
+sigma_z| wider than 1 in log10; a parameter searched on a linear scale by the ratio of its
+ends, so a negative one by their sizes, and unbounded when the interval holds 0: not even its
+sign is known), or when it ends on a search bound (the data would move it out
 of the box, so its value is the box's, not the data's).
 """
 from __future__ import annotations
@@ -34,8 +36,8 @@ class ParameterUncertainty:
     """How well the data determine one parameter.
 
     value (SI), sigma_z (std in the search space: decades for log parameters, SI otherwise),
-    95 % interval low..high (SI), width_decades (log10 high/low; inf when the interval reaches
-    0 or beyond), on_bound, determined, reason (why not).
+    95 % interval low..high (SI), width_decades (|log10 high/low|; inf when the interval holds
+    0), on_bound, determined, reason (why not).
     """
 
     name: str
@@ -117,9 +119,9 @@ def identify(jac: np.ndarray, residual: np.ndarray, x: np.ndarray, space: Search
         if space.log[i]:
             low, high = 10.0 ** lo_z if np.isfinite(lo_z) else 0.0, 10.0 ** min(hi_z, 300.0)
             width = hi_z - lo_z
-        else:
+        else:  # decades between the ends; a signed one (a time offset) by their size
             low, high = lo_z, hi_z
-            width = np.log10(high / low) if low > 0 else np.inf
+            width = abs(np.log10(high / low)) if low * high > 0 else np.inf
         reasons = []
         if bound[i]:
             reasons.append('on a search bound')

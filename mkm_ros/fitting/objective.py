@@ -126,34 +126,45 @@ class Objective:
         """
         return self.names == ['body_accel']
 
+    def _project(self, name: str, a: np.ndarray) -> np.ndarray:
+        """Signal ``name`` (P, T) of accelerations a (P, T, N): a body, force or engine curve."""
+        if name == 'body_accel':
+            return a[..., 0]
+        if name == 'barrier_force':
+            return a @ self.masses_kg
+        if name == 'engine_accel':
+            return a[..., self.engine]
+        raise KeyError(name)
+
     def model_signal(self, name: str, a: np.ndarray, deformation: np.ndarray | None = None,
-                     cfc: int | None = None) -> np.ndarray:
+                     cfc: int | None = None, lead: np.ndarray | None = None) -> np.ndarray:
         """Return the model curve (P, T) of signal ``name``, filtered with ``cfc``.
 
         Computed from accelerations a (P, T, N), m/s², and the deformation (P, T), m; ``cfc`` None
-        leaves it unfiltered.
+        leaves it unfiltered. lead: the accelerations (P, L, N) before t = 0 of a response whose
+        contact came before it (``SimResult.lead_a``), which the filter smears into t >= 0.
         """
-        if name == 'body_accel':
-            y = a[..., 0]
-        elif name == 'barrier_force':
-            y = a @ self.masses_kg
-        elif name == 'engine_accel':
-            y = a[..., self.engine]
-        elif name == 'deformation':
+        if name == 'deformation':
             return np.asarray(deformation)
-        else:
-            raise KeyError(name)
-        return filter_model_pulse(y, self.dt_s, cfc) if cfc is not None else np.array(y)
+        y = self._project(name, a)
+        if cfc is None:
+            return np.array(y)
+        return filter_model_pulse(y, self.dt_s, cfc,
+                                  None if lead is None else self._project(name, lead))
 
-    def curves(self, a: np.ndarray, deformation: np.ndarray | None = None) -> dict:
+    def curves(self, a: np.ndarray, deformation: np.ndarray | None = None,
+               lead: np.ndarray | None = None) -> dict:
         """Return {name: (P, T)} the scored model signals, each filtered like its data.
 
-        The signals of one CFC class go through one filter call.
+        The signals of one CFC class go through one filter call. lead: as for ``model_signal``.
         """
         raw = {s.name: self.model_signal(s.name, a, deformation) for s in self.signals}
         for cfc in {s.cfc for s in self.signals if s.cfc is not None}:
             names = [s.name for s in self.signals if s.cfc == cfc]
-            rows = filter_model_pulse(np.concatenate([raw[n] for n in names]), self.dt_s, cfc)
+            leads = None if lead is None else np.concatenate([self._project(n, lead)
+                                                              for n in names])
+            rows = filter_model_pulse(np.concatenate([raw[n] for n in names]), self.dt_s, cfc,
+                                      leads)
             for n, part in zip(names, np.split(rows, len(names))):
                 raw[n] = part
         return raw
@@ -191,11 +202,13 @@ class Objective:
     # -- on a SimResult of the chain -------------------------------------------------------
     def residuals(self, sim) -> np.ndarray:
         """(P, N) residual vectors of a chain SimResult (a BodyResponse if ``body_only``)."""
-        return self.residuals_of(self.curves(_accel(sim), sim.deformation_m), sim.stable)
+        return self.residuals_of(self.curves(_accel(sim), sim.deformation_m,
+                                             getattr(sim, 'lead_a', None)), sim.stable)
 
     def errors(self, sim) -> np.ndarray:
         """(P,) errors, m/s², of a chain SimResult (a BodyResponse if ``body_only``)."""
-        return self.errors_of(self.curves(_accel(sim), sim.deformation_m), sim.stable)
+        return self.errors_of(self.curves(_accel(sim), sim.deformation_m,
+                                          getattr(sim, 'lead_a', None)), sim.stable)
 
 
 def _accel(sim) -> np.ndarray:

@@ -69,6 +69,9 @@ class SimResult:
     chain: Chain
     scenario: Scenario
     element_force: np.ndarray | None = field(default=None, repr=False)
+    # (P, L, N) accelerations on the L output steps before t = 0, oldest first, where contact
+    # came before t = 0 (a time offset below 0); None: no motion but constant speed before it
+    lead_a: np.ndarray | None = field(default=None, repr=False)
 
     @property
     def mass_names(self) -> tuple[str, ...]:

@@ -92,18 +92,25 @@ def _two_pole(b, a, zi, rows: np.ndarray) -> np.ndarray:
     return lfilter(b, a, rows, axis=1, zi=zi[None, :] * rows[:, :1])[0]
 
 
-def filter_model_pulse(accel, dt_s: float, cfc: int) -> np.ndarray:
+def filter_model_pulse(accel, dt_s: float, cfc: int, lead=None) -> np.ndarray:
     """Model responses (..., T) from t = 0, CFC filtered as a measured crash channel is.
 
     The car moves at constant speed before contact, so 2/CFC seconds of zeros are put before
     t = 0 first: the phaseless filter then smears the onset of the model pulse into t < 0
-    exactly as it smears the measured one (whose pre-trigger record is filtered with it). The
-    filter is ``cfc_filter``; units and sign are those of accel (also used for forces, N).
+    exactly as it smears the measured one (whose pre-trigger record is filtered with it). A
+    response whose contact came before t = 0 brings its samples before t = 0 as ``lead``
+    (..., L), oldest first: they go between the zeros and t = 0. The filter is ``cfc_filter``;
+    units and sign are those of accel (also used for forces, N).
     """
     x = np.asarray(accel, dtype=float)
-    lead = int(np.ceil(2.0 / (cfc * dt_s)))
-    padded = np.concatenate([np.zeros(x.shape[:-1] + (lead,)), x], axis=-1)
-    return cfc_filter(padded, dt_s, cfc, name='model response')[..., lead:]
+    pad = int(np.ceil(2.0 / (cfc * dt_s)))
+    parts = [np.zeros(x.shape[:-1] + (pad,)), x]
+    if lead is not None:
+        lead = np.asarray(lead, dtype=float)
+        parts.insert(1, np.broadcast_to(lead, x.shape[:-1] + lead.shape[-1:]))
+    padded = np.concatenate(parts, axis=-1)
+    start = padded.shape[-1] - x.shape[-1]
+    return cfc_filter(padded, dt_s, cfc, name='model response')[..., start:]
 
 
 def remove_bias(t_s, x, t_end_s: float = 0.0) -> np.ndarray:

@@ -63,4 +63,23 @@ class TimeOffset(Effect):
         a = shift(sim.a, 0.0)
         contact = np.where(before, False, sim.contact[rows, i0])
         force = None if sim.element_force is None else shift(sim.element_force, 0.0)
-        return replace(sim, x=x, v=v, a=a, contact=contact, element_force=force)
+        return replace(sim, x=x, v=v, a=a, contact=contact, element_force=force,
+                       lead_a=_lead(sim.a, tau, dt))
+
+
+def _lead(a: np.ndarray, tau: np.ndarray, dt: float) -> np.ndarray | None:
+    """Accelerations (P, L, N) on the output steps before t = 0 where contact came before it.
+
+    The model's first |tau| of motion, oldest first, zero before its contact (rows with
+    tau >= 0); None when no row's contact is before t = 0. The objective's filter smears them
+    into t >= 0 as the data channel's filter does (``signals.cfc.filter_model_pulse``).
+    """
+    if not np.any(tau < 0.0):
+        return None
+    steps = int(np.ceil(-tau.min() / dt))
+    q = (dt * np.arange(-steps, 0)[None, :] - tau[:, None]) / dt  # model sample of each step
+    i0 = np.clip(np.floor(q).astype(int), 0, a.shape[1] - 2)
+    w = np.clip(q - i0, 0.0, 1.0)[..., None]
+    rows = np.arange(tau.size)[:, None]
+    out = a[rows, i0] * (1.0 - w) + a[rows, i0 + 1] * w
+    return np.where((q < 0.0)[..., None], 0.0, out)
