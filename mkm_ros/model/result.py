@@ -154,6 +154,7 @@ class SimResult:
     def rows(self, start: int, stop: int) -> 'SimResult':
         """Parameter sets start..stop-1 as a SimResult of their own (views)."""
         force = None if self.element_force is None else self.element_force[start:stop]
+        lead = None if self.lead_a is None else self.lead_a[start:stop]
         return SimResult(self.t_s, self.x[start:stop], self.v[start:stop], self.a[start:stop],
                          self.contact[start:stop], self.stable[start:stop], self.chain,
-                         self.scenario, force)
+                         self.scenario, force, lead)
