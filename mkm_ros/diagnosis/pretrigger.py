@@ -2,10 +2,11 @@
 
 A time offset tau < 0 says the car touched the barrier |tau| before the data's t = 0 (SAE J211
 time zero is first contact). The pulse would then be under way in the record before t = 0. A
-model with such an offset predicts that record: its own pulse from contact, zero before it,
-smeared by the data channel's phaseless filter (``signals.cfc.filter_model_pulse`` pads the
-same way). ``contact_misfit`` compares that prediction with the same model at tau = 0, whose
-record before t = 0 holds only the filter's smear of its onset, as a chi-square on the
+model with such an offset predicts that record: its own pulse from contact (the offset's
+``SimResult.lead_a``), zero before it, smeared by the data channel's phaseless filter
+(``signals.cfc.filter_model_pulse``, keeping the samples before t = 0). ``contact_misfit``
+compares that prediction with the same model at tau = 0, whose record before t = 0 holds
+only the filter's smear of its onset, as a chi-square on the
 record's effective samples: Δχ² = N_eff · (var (a - y_tau) - var (a - y_0)) / σ² (each up to
 a constant: a bias the zero removal left), with σ the noise of the record before the claimed
 contact and N_eff the window's length times the channel's 2 f_3dB independent samples a
@@ -20,7 +21,7 @@ from __future__ import annotations
 import numpy as np
 
 from mkm_ros.diagnosis.residual import PRE_TRIGGER_GUARD_END, PRE_TRIGGER_GUARD_START
-from mkm_ros.signals.cfc import cfc_filter
+from mkm_ros.signals.cfc import filter_model_pulse
 
 OFFSET = 'time_offset.offset_s'
 MIN_SAMPLES = 10  # data samples a window (and the noise before the contact) needs
@@ -49,11 +50,14 @@ def contact_misfit(cand, noise) -> dict | None:
     t_d, a_d = np.asarray(problem.acd.t_s, float), np.asarray(problem.acd.accel_mps2, float)
     cfc = problem.target.signals['body_accel'].cfc
     dt = problem.scenario.dt_s
-    lead = (int(np.ceil(2.0 / (cfc * dt))) if cfc else 0) + int(np.ceil(-tau / dt)) + 1
+    pad = int(np.ceil(2.0 / (cfc * dt))) if cfc else 0  # filter_model_pulse's zeros
+    # ... then a zero step and the claimed contact's steps before t = 0 (the window begins a
+    # step before the claim)
+    keep = pad + 1 + int(np.ceil(-tau / dt))
     ok = (t_d < 0.0) & np.isfinite(a_d)
     if cfc:
         ok &= t_d > t_d[0] + PRE_TRIGGER_GUARD_START / cfc  # the data filter's start-up
-    pre = ok & (t_d >= -lead * dt)
+    pre = ok & (t_d >= -keep * dt)
     quiet = ok & (t_d < tau - (PRE_TRIGGER_GUARD_END / cfc if cfc else dt))
     out = {'offset_s': tau, 'delta_chi2': None, 'n_eff': 0.0, 'window_s': 0.0,
            'sigma_mps2': None, 'why': ''}
@@ -69,13 +73,13 @@ def contact_misfit(cand, noise) -> dict | None:
                              'is too short to measure its noise')
     x0 = np.array(cand.x, float)
     x0[i] = 0.0
-    sim = model.simulate(x0[None])
-    t_m, a_m = sim.t_s, sim.a[0, :, 0]
-    grid = dt * np.arange(-lead, t_m.size)
-    preds = np.array([np.interp(grid - shift, t_m, a_m, left=0.0) for shift in (tau, 0.0)])
-    if cfc:
-        preds = cfc_filter(preds, dt, cfc, name='model response')
-    y_tau, y_0 = (np.interp(t_d[pre], grid, p) for p in preds)
+    sim = model.simulate(np.vstack([cand.x, x0]))  # the transform's lead_a: motion before 0
+    body = sim.a[..., 0]
+    lead = np.concatenate([np.zeros((2, 1)), sim.lead_a[..., 0]], axis=1)
+    preds = (filter_model_pulse(body, dt, cfc, lead, keep) if cfc
+             else np.concatenate([lead, body], axis=1))
+    grid = dt * np.arange(-keep, sim.t_s.size)
+    y_tau, y_0 = (np.interp(t_d[pre], grid, p, left=0.0) for p in preds)
     window = float(-t_d[pre][0])
     per_second = noise.n_eff / (noise.n * dt)  # independent samples per second of the channel
     n_eff = max(1.0, min(float(pre.sum()), window * per_second))

@@ -92,15 +92,16 @@ def _two_pole(b, a, zi, rows: np.ndarray) -> np.ndarray:
     return lfilter(b, a, rows, axis=1, zi=zi[None, :] * rows[:, :1])[0]
 
 
-def filter_model_pulse(accel, dt_s: float, cfc: int, lead=None) -> np.ndarray:
+def filter_model_pulse(accel, dt_s: float, cfc: int, lead=None, keep: int = 0) -> np.ndarray:
     """Model responses (..., T) from t = 0, CFC filtered as a measured crash channel is.
 
     The car moves at constant speed before contact, so 2/CFC seconds of zeros are put before
     t = 0 first: the phaseless filter then smears the onset of the model pulse into t < 0
     exactly as it smears the measured one (whose pre-trigger record is filtered with it). A
     response whose contact came before t = 0 brings its samples before t = 0 as ``lead``
-    (..., L), oldest first: they go between the zeros and t = 0. The filter is ``cfc_filter``;
-    units and sign are those of accel (also used for forces, N).
+    (..., L), oldest first: they go between the zeros and t = 0. ``keep``: that many samples
+    before t = 0 come back too, first (at most the zeros' and the lead's). The filter is
+    ``cfc_filter``; units and sign are those of accel (also used for forces, N).
     """
     x = np.asarray(accel, dtype=float)
     pad = int(np.ceil(2.0 / (cfc * dt_s)))
@@ -109,7 +110,7 @@ def filter_model_pulse(accel, dt_s: float, cfc: int, lead=None) -> np.ndarray:
         lead = np.asarray(lead, dtype=float)
         parts.insert(1, np.broadcast_to(lead, x.shape[:-1] + lead.shape[-1:]))
     padded = np.concatenate(parts, axis=-1)
-    start = padded.shape[-1] - x.shape[-1]
+    start = padded.shape[-1] - x.shape[-1] - keep
     return cfc_filter(padded, dt_s, cfc, name='model response')[..., start:]
 
 

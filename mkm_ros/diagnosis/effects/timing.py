@@ -40,17 +40,20 @@ class TimeOffset(Effect):
         origin (the body at t = 0).
         """
         tau = np.asarray(params, float).reshape(-1)
-        t = sim.t_s
-        dt = t[1] - t[0]
+        dt = sim.t_s[1] - sim.t_s[0]
+        # output steps before t = 0 where a contact came before it (SimResult.lead_a)
+        steps = int(np.ceil(-tau.min() / dt)) if np.any(tau < 0.0) else 0
+        t = np.concatenate([dt * np.arange(-steps, 0), sim.t_s])
+        n = sim.t_s.size
         v0 = sim.scenario.v0_mps
         q = (t[None, :] - tau[:, None]) / dt  # fractional model sample of each data time
         before = q < 0.0
-        q = np.clip(q, 0.0, t.size - 1.0)
-        i0 = np.minimum(np.floor(q).astype(int), t.size - 2)
+        q = np.clip(q, 0.0, n - 1.0)
+        i0 = np.minimum(np.floor(q).astype(int), n - 2)
         w = (q - i0)[..., None]
         rows = np.arange(tau.size)[:, None]
 
-        def shift(arr, pre):
+        def shift(arr, pre):  # the steps before t = 0 too
             out = arr[rows, i0] * (1.0 - w) + arr[rows, i0 + 1] * w
             return np.where(before[..., None], pre, out)
 
@@ -62,24 +65,7 @@ class TimeOffset(Effect):
             x, v = shift(sim.x, 0.0), shift(sim.v, 0.0)
         a = shift(sim.a, 0.0)
         contact = np.where(before, False, sim.contact[rows, i0])
-        force = None if sim.element_force is None else shift(sim.element_force, 0.0)
-        return replace(sim, x=x, v=v, a=a, contact=contact, element_force=force,
-                       lead_a=_lead(sim.a, tau, dt))
-
-
-def _lead(a: np.ndarray, tau: np.ndarray, dt: float) -> np.ndarray | None:
-    """Accelerations (P, L, N) on the output steps before t = 0 where contact came before it.
-
-    The model's first |tau| of motion, oldest first, zero before its contact (rows with
-    tau >= 0); None when no row's contact is before t = 0. The objective's filter smears them
-    into t >= 0 as the data channel's filter does (``signals.cfc.filter_model_pulse``).
-    """
-    if not np.any(tau < 0.0):
-        return None
-    steps = int(np.ceil(-tau.min() / dt))
-    q = (dt * np.arange(-steps, 0)[None, :] - tau[:, None]) / dt  # model sample of each step
-    i0 = np.clip(np.floor(q).astype(int), 0, a.shape[1] - 2)
-    w = np.clip(q - i0, 0.0, 1.0)[..., None]
-    rows = np.arange(tau.size)[:, None]
-    out = a[rows, i0] * (1.0 - w) + a[rows, i0 + 1] * w
-    return np.where((q < 0.0)[..., None], 0.0, out)
+        force = None if sim.element_force is None else shift(sim.element_force, 0.0)[:, steps:]
+        return replace(sim, x=x[:, steps:], v=v[:, steps:], a=a[:, steps:],
+                       contact=contact[:, steps:], element_force=force,
+                       lead_a=a[:, :steps] if steps else None)
