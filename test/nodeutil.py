@@ -18,7 +18,7 @@ from mkm_ros.fitting.fit import fit
 from mkm_ros.fitting.problem import build_problem
 
 CONFIG = str(default_config_path())
-DOMAIN_BASE = 150 + (os.getpid() % 10) * 8  # 150..229: one domain per test, <= 232 as DDS allows
+DOMAIN_BASE = 11 + (os.getpid() % 4) * 8  # 11..42: one domain per test, below the ephemeral ports
 REL = 1e-9
 
 

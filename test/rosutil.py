@@ -10,8 +10,10 @@ from pathlib import Path
 REPO = Path(__file__).resolve().parents[1]
 
 
-# 100..149: one domain per pytest process, apart from test_nodes' 150..229
-ROS_VARS = {'ROS_DOMAIN_ID': str(os.getpid() % 50 + 100),
+# 1..10: one domain per pytest process, apart from test_nodes' 11..42 and the bench's 50..99.
+# All within 0..101: on Linux a higher domain's DDS ports fall in the ephemeral port range
+# (32768-60999), where another socket can hold a participant's port (ROS 2, "About Domain ID").
+ROS_VARS = {'ROS_DOMAIN_ID': str(os.getpid() % 10 + 1),
             'ROS_AUTOMATIC_DISCOVERY_RANGE': 'LOCALHOST'}
 STALE_VARS = ('ROS_LOCALHOST_ONLY',)  # deprecated since Jazzy, conflicts with the RANGE
 
