@@ -24,8 +24,6 @@ WRONG_AT_CI_SEED = {
     'strain_rate_5m': 'unexplained: rate_dependent_damping ends on its exponent bound',
     'power_damper_6m': 'none_needed: the chain absorbs the power-law damper to the floor',
     'trigger_early_8m_g': 'none_needed: a soft chain element absorbs the trigger delay',
-    'trigger_late_6m': 'explained time_offset at -4.10 ms against the true -5.67 (+-1.5 ms): '
-                       'the chain takes up part of the shift',
     'tearing_mount_5m': 'none_needed: the tear is absorbed to the floor (outside case)',
 }
 

@@ -24,16 +24,23 @@ M_BODY, M_FRONT, K, C, V0, DT = 1420.0, 240.0, 8.7e5, 2.2e4, 13.2, 1e-4
 PRE = 300  # samples before contact: 30 ms
 
 
-def _record(contact_s: float, pre: int = PRE, filtered: bool = False):
+def _record(contact_s: float, pre: int = PRE, filtered: bool = False,
+            zero: str = 'pretrigger'):
     """(model, noise) of the truth on a clock where first contact is at contact_s.
 
     filtered: the channel through a phaseless 2-pole Butterworth at 100 Hz (scipy's, run
     forward and back: this file's own stand-in for a CFC 60 channel), stated as CFC 60.
+    zero: the lab's zero, 'none', 'pretrigger' (the mean of the record before t = 0 taken
+    off, as J211 asks) or 'offset' (a constant 4.1 m/s² left in).
     """
     t, a, x, _ = two_mass_barrier(M_BODY, M_FRONT, K, C, V0, 0.15, DT)
     t = np.concatenate([DT * np.arange(-pre, 0), t]) + contact_s
     a = np.concatenate([np.zeros(pre), a])
     a = a + ar1_noise(np.random.default_rng(5), a.size, 0.01 * np.abs(a).max(), 0.5)
+    if zero == 'pretrigger' and pre:
+        a = a - a[t < 0.0].mean()
+    elif zero == 'offset':
+        a = a + 4.1
     meta = {}
     if filtered:
         b, den = butter(2, 100.0, fs=1.0 / DT)
@@ -96,3 +103,22 @@ def test_a_contact_before_t0_is_filtered_with_its_own_pulse_before_t0():
     assert late.errors(truth[None])[0] < 1.5
     sim = late.simulate(truth[None])
     assert sim.lead_a.shape == (1, 6, 2) and np.all(sim.lead_a[0, :, 0] <= 0.0)
+
+
+@pytest.mark.parametrize('filtered', [False, True])
+def test_the_model_is_zeroed_like_the_data_on_the_record_before_t0(filtered):
+    # a lab zeroes the channel on its record before t = 0 (J211), which holds the first 6 ms
+    # of the pulse here: the model at the true offset is zeroed on the same record and scores
+    # at the noise; the same record not zeroed, or zeroed elsewhere, is off by the lift
+    errors = {}
+    for zero in ('pretrigger', 'none', 'offset'):
+        late, noise = _record(-0.006, filtered=filtered, zero=zero)
+        truth = late.vector([K, C], {'time_offset': [-0.006]})
+        errors[zero] = late.errors(truth[None])[0]
+        if zero == 'pretrigger':
+            # at the noise (the filtered record's noise estimate holds the pulse's start)
+            assert errors[zero] < (1.5 if filtered else 1.3 * noise.rms_mps2), noise.rms_mps2
+    t, a, _, _ = two_mass_barrier(M_BODY, M_FRONT, K, C, V0, 0.15, DT)
+    lift = -np.sum(a[t < 0.006]) / (PRE + 60)  # the mean J211 takes off
+    assert lift > 10 * errors['pretrigger'], errors
+    assert errors['none'] > 0.8 * lift and errors['offset'] > 0.8 * abs(lift - 4.1), errors

@@ -8,7 +8,9 @@ CSV format (comma separated, UTF-8):
     -0.0010,0.01,0.0
     0.0000,-0.02,0.0
     ...
-t = 0 at first contact, strictly increasing; pre-trigger rows (t < 0) are allowed. Acceleration
+t = 0 at first contact, strictly increasing; pre-trigger rows (t < 0) are allowed, and each
+channel is taken as zeroed on their mean (SAE J211; ``fitting.objective`` zeroes a model whose
+contact came before t = 0 on the same rows). Acceleration
 is the vehicle body's longitudinal one with SAE sign (negative while decelerating); accel_g is
 converted with mkm_ros.units.G0. Deformation (crush) is positive.
 Optional signal columns: barrier_force_N (the barrier's force on the car, SAE X of the car:

@@ -39,9 +39,9 @@ def body_curve(problem, sim) -> np.ndarray:
     Model body accelerations (P, T) of a response, filtered as the objective filters them
     (like the data channel), m/s².
     """
-    cfc = problem.target.signals['body_accel'].cfc
-    return problem.objective.model_signal('body_accel', sim.a, None, cfc,
-                                          getattr(sim, 'lead_a', None))
+    sig = problem.target.signals['body_accel']
+    return problem.objective.model_signal('body_accel', sim.a, None, sig.cfc,
+                                          getattr(sim, 'lead_a', None), sig.zero_samples)
 
 
 class ExtendedModel:

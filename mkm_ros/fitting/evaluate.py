@@ -40,7 +40,8 @@ def reported_curves(objective: Objective, target, kind: str, a: np.ndarray,
         if name == 'engine_accel' and objective.engine is None:
             continue
         curves[name] = objective.model_signal(name, a[None], deformation[None], sig.cfc,
-                                              None if lead is None else lead[None])[0]
+                                              None if lead is None else lead[None],
+                                              sig.zero_samples)[0]
     return curves
 
 

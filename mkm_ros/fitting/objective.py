@@ -50,7 +50,8 @@ class SignalTarget:
 
     data: (T,) in the signal's SI unit; mask: (T,) samples scored (inside the window and
     inside the channel's valid record); scale: RMS of data over mask (> 0); cfc: class the
-    model is filtered with (None: unfiltered).
+    model is filtered with (None: unfiltered); zero_samples: model-grid steps of the channel's
+    record before t = 0, on whose mean the data are zeroed (J211: the pre-trigger bias removed).
     """
 
     name: str
@@ -58,6 +59,7 @@ class SignalTarget:
     mask: np.ndarray
     scale: float
     cfc: int | None
+    zero_samples: int = 0
 
     @property
     def unit(self) -> str:
@@ -136,21 +138,40 @@ class Objective:
             return a[..., self.engine]
         raise KeyError(name)
 
+    def _zero(self, name: str, lead: np.ndarray | None,
+              samples: int | None = None) -> np.ndarray | float:
+        """Return the (P, 1) zero of signal ``name`` of a response moving (``lead``) before 0.
+
+        Crash data are zeroed on the mean of their record before t = 0 (SAE J211: the
+        pre-trigger bias removed), which holds the start of a pulse whose contact came before
+        it: the model is zeroed on the same ``samples`` steps (None: the scored signal's
+        ``SignalTarget.zero_samples``), so that the two are compared as processed alike. 0 when
+        the model is at rest before t = 0 or the data have no record there.
+        """
+        if samples is None:
+            samples = next((s.zero_samples for s in self.signals if s.name == name), 0)
+        if lead is None or not samples:
+            return 0.0
+        y = self._project(name, lead)
+        return y[..., -samples:].sum(axis=-1, keepdims=True) / samples
+
     def model_signal(self, name: str, a: np.ndarray, deformation: np.ndarray | None = None,
-                     cfc: int | None = None, lead: np.ndarray | None = None) -> np.ndarray:
+                     cfc: int | None = None, lead: np.ndarray | None = None,
+                     zero_samples: int | None = None) -> np.ndarray:
         """Return the model curve (P, T) of signal ``name``, filtered with ``cfc``.
 
         Computed from accelerations a (P, T, N), m/s², and the deformation (P, T), m; ``cfc`` None
         leaves it unfiltered. lead: the accelerations (P, L, N) before t = 0 of a response whose
-        contact came before it (``SimResult.lead_a``), which the filter smears into t >= 0.
+        contact came before it (``SimResult.lead_a``), which the filter smears into t >= 0; the
+        curve is then zeroed like its data (``_zero``, on ``zero_samples`` steps).
         """
         if name == 'deformation':
             return np.asarray(deformation)
         y = self._project(name, a)
-        if cfc is None:
-            return np.array(y)
-        return filter_model_pulse(y, self.dt_s, cfc,
-                                  None if lead is None else self._project(name, lead))
+        if cfc is not None:
+            y = filter_model_pulse(y, self.dt_s, cfc,
+                                   None if lead is None else self._project(name, lead))
+        return y - self._zero(name, lead, zero_samples)
 
     def curves(self, a: np.ndarray, deformation: np.ndarray | None = None,
                lead: np.ndarray | None = None) -> dict:
@@ -158,16 +179,17 @@ class Objective:
 
         The signals of one CFC class go through one filter call. lead: as for ``model_signal``.
         """
-        raw = {s.name: self.model_signal(s.name, a, deformation) for s in self.signals}
+        raw = {s.name: self.model_signal(s.name, a, deformation, None, lead)
+               for s in self.signals if s.cfc is None}
         for cfc in {s.cfc for s in self.signals if s.cfc is not None}:
             names = [s.name for s in self.signals if s.cfc == cfc]
             leads = None if lead is None else np.concatenate([self._project(n, lead)
                                                               for n in names])
-            rows = filter_model_pulse(np.concatenate([raw[n] for n in names]), self.dt_s, cfc,
-                                      leads)
+            rows = filter_model_pulse(np.concatenate([self._project(n, a) for n in names]),
+                                      self.dt_s, cfc, leads)
             for n, part in zip(names, np.split(rows, len(names))):
-                raw[n] = part
-        return raw
+                raw[n] = part - self._zero(n, lead)
+        return {s.name: raw[s.name] for s in self.signals}
 
     def residuals_of(self, curves: dict, stable=None) -> np.ndarray:
         """Return the (P, N) weighted residual vectors, |r|² = error².

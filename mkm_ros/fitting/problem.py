@@ -93,7 +93,10 @@ def _signal_target(name: str, acd: AcdData, values, t_s, mask, dt_s) -> SignalTa
     if rms <= 0.0:
         return None
     cfc = None if name == 'deformation' else model_cfc(acd.metadata.get(CFC_KEYS[name]), dt_s)
-    return SignalTarget(name, data, valid, rms, cfc)
+    # the channel's record before t = 0: J211 data are zeroed on its mean, and so is a model
+    # whose contact came before t = 0 (Objective._zero; in model steps; crush: none)
+    zero = 0 if name == 'deformation' else max(0, int(round(-t_ok[0] / dt_s)))
+    return SignalTarget(name, data, valid, rms, cfc, zero)
 
 
 def score(body_accel: np.ndarray, deformation: np.ndarray, stable: np.ndarray, target: Target,
