@@ -9,14 +9,18 @@ from std_msgs.msg import String
 
 from mkm_ros.cli.main import main
 from mkm_ros.config import default_config_path, load_settings
+from mkm_ros.diagnosis.effects import get as get_effect
 from mkm_ros.data.load import load_acd
 from mkm_ros.fitting.fit import evaluate
 from mkm_ros.fitting.problem import build_problem
 from mkm_ros.logging.recorder import McapRecorder
 
 
-def _record(path, problem, runs, bench_ids=None):
-    """Write runs as the simulator publishes them: start event, one JointState a sample, end."""
+def _record(path, problem, runs, bench_ids=None, extensions=None):
+    """Write runs as the simulator publishes them: start event, one JointState a sample, end.
+
+    extensions: per run, the start event's effects and effect_params (None: the plain chain).
+    """
     t_ns = 1_000_000_000
     with McapRecorder(path) as rec:
         for k, (run_id, kind, x) in enumerate(runs):
@@ -27,6 +31,8 @@ def _record(path, problem, runs, bench_ids=None):
                      'dt_s': problem.scenario.dt_s}
             if bench_ids:
                 start['bench_id'] = bench_ids[k]
+            if extensions and extensions[k]:
+                start['effects'], start['effect_params'] = extensions[k]
             rec.write('/simulator/run_event', 'std_msgs/msg/String',
                       serialize_message(String(data=json.dumps(start))), t_ns, t_ns)
             for i, t in enumerate(sim.t_s):
@@ -128,3 +134,21 @@ def test_compare_never_mixes_two_benches(tmp_path, capsys):
     assert 'run of bench bench_c' in one_error_line(capsys)
     assert main(['compare', str(mcap), '--bench', 'bench_a', '--run', 'b1']) == 2
     assert 'no run b1 of bench bench_a' in one_error_line(capsys)
+
+
+def test_compare_warns_that_a_run_with_contact_before_t0_is_not_the_diagnosis_figure(
+        tmp_path, capsys):
+    # the record starts at t = 0: a time offset below 0 lost the pulse before it (and the zero
+    # the diagnosis takes on it); one after t = 0, or none, loses nothing
+    problem = build_problem(load_settings(default_config_path()), load_acd(None))
+    plastic = [0.5] * len(get_effect('plastic_unloading').params)
+    mcap = tmp_path / 'late.mcap'
+    x = problem.x_init
+    _record(mcap, problem, [('r-late', 'extended', x), ('r-after', 'extended', x),
+                            ('r-base', 'baseline', x)],
+            extensions=[(['plastic_unloading', 'time_offset'], plastic + [-0.004]),
+                        (['time_offset', 'plastic_unloading'], [0.003] + plastic), None])
+    assert main(['compare', str(mcap)]) == 0
+    warned = [line for line in capsys.readouterr().err.splitlines() if 'warning' in line]
+    assert len(warned) == 1, warned
+    assert warned[0].startswith('mkm: warning: run r-late: its contact is 4.00 ms before t = 0')

@@ -122,3 +122,18 @@ def test_the_model_is_zeroed_like_the_data_on_the_record_before_t0(filtered):
     lift = -np.sum(a[t < 0.006]) / (PRE + 60)  # the mean J211 takes off
     assert lift > 10 * errors['pretrigger'], errors
     assert errors['none'] > 0.8 * lift and errors['offset'] > 0.8 * abs(lift - 4.1), errors
+
+
+def test_the_zero_is_the_mean_of_the_last_steps_before_t0_over_the_data_record():
+    # the record's W steps before t = 0 (here 36 of the 1 ms grid); the model is at rest
+    # before its contact, so a lead shorter than W is summed over W, a longer one cut to W
+    late, _ = _record(-0.006)
+    obj, w = late.problem.objective, late.problem.target.signals['body_accel'].zero_samples
+    assert w == 36
+    rng = np.random.default_rng(0)
+    for steps in (5, w, 50):
+        lead = rng.normal(size=(3, steps, 2))
+        want = lead[:, -w:, 0].sum(axis=1, keepdims=True) / w
+        np.testing.assert_allclose(obj._zero('body_accel', lead), want, rtol=1e-12)
+    assert obj._zero('body_accel', None) == 0.0
+    assert obj._zero('body_accel', lead, 0) == 0.0  # no record before t = 0: no zero

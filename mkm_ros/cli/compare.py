@@ -8,11 +8,13 @@ run events) are never scored together: a file holding several needs --bench.
 """
 from __future__ import annotations
 
+import warnings
 from pathlib import Path
 
 import numpy as np
 
 from mkm_ros.cli.common import acd_from_args, outputs_from_args, plot_stem, settings_from_args
+from mkm_ros.diagnosis.effects import get as get_effect
 from mkm_ros.errors import InputError
 from mkm_ros.fitting.fit import response_metrics
 from mkm_ros.fitting.problem import Target
@@ -23,6 +25,10 @@ from mkm_ros.reporting.progress import info
 from mkm_ros.reporting.summary import metrics_lines
 
 SCORED_KINDS = ('final', 'baseline', 'extended')
+
+
+class EarlyContactWarning(UserWarning):
+    """A run whose contact came before t = 0: its record misses what it did before t = 0."""
 
 
 def add_arguments(p) -> None:
@@ -59,6 +65,21 @@ def select_runs(path: str, run_ids: list[str], bench: str | None) -> list[Record
     return runs
 
 
+def early_contact_s(r: RecordedRun) -> float | None:
+    """Return a run's time offset (s) when its contact came before t = 0, else None.
+
+    The record starts at t = 0: the motion before it, which the diagnosis smears into t >= 0
+    and zeroes the model on (``fitting.objective``), is not in it.
+    """
+    names = list(r.start.get('effects') or [])
+    if 'time_offset' not in names:
+        return None
+    values = list(r.start.get('effect_params') or [])
+    at = sum(len(get_effect(n).params) for n in names[:names.index('time_offset')])
+    offset = float(values[at]) if at < len(values) else 0.0
+    return offset if offset < 0.0 else None
+
+
 def score_run(r: RecordedRun, acd, settings) -> tuple[dict, np.ndarray, np.ndarray, np.ndarray]:
     """Score one run on its own uniform grid (the start event's dt_s).
 
@@ -90,6 +111,12 @@ def run(args) -> int:
               f'{"" if complete else ", incomplete"}'
               f'{f", bench {r.bench_id}" if r.bench_id else ""})')
         print('\n'.join(metrics_lines(metrics)))
+        early = early_contact_s(r)
+        if early is not None:
+            warnings.warn(f'run {r.run_id}: its contact is {-1e3 * early:.2f} ms before t = 0 '
+                 '(time_offset); the record holds nothing before t = 0, so it is scored '
+                 'without the pulse it had there and without the zero on it: its error is not '
+                 "the diagnosis' figure", EarlyContactWarning, stacklevel=1)
         results.append({'run_id': r.run_id, 'kind': r.kind, 'bench_id': r.bench_id,
                         'parameters': r.parameters, 'samples': int(len(r.t_s)),
                         'complete': complete, 'metrics': metrics})
