@@ -114,9 +114,10 @@ def run(args) -> int:
         early = early_contact_s(r)
         if early is not None:
             warnings.warn(f'run {r.run_id}: its contact is {-1e3 * early:.2f} ms before t = 0 '
-                 '(time_offset); the record holds nothing before t = 0, so it is scored '
-                 'without the pulse it had there and without the zero on it: its error is not '
-                 "the diagnosis' figure", EarlyContactWarning, stacklevel=1)
+                          '(time_offset); the record holds nothing before t = 0, so it is '
+                          'scored without the pulse it had there and without the zero on it: '
+                          "its error is not the diagnosis' figure", EarlyContactWarning,
+                          stacklevel=1)
         results.append({'run_id': r.run_id, 'kind': r.kind, 'bench_id': r.bench_id,
                         'parameters': r.parameters, 'samples': int(len(r.t_s)),
                         'complete': complete, 'metrics': metrics})
