@@ -1,7 +1,9 @@
 """Logger and replay nodes as real processes on a private local ROS 2 domain."""
+import importlib
 import json
 import signal
 import subprocess
+import sys
 import time
 from pathlib import Path
 
@@ -241,3 +243,57 @@ def test_bad_inputs_end_in_one_error_line_and_exit_1(tmp_path):
     assert code == 1 and str(junk) in out and 'Traceback' not in out, out
     code, out = run_to_exit('mkm_ros.nodes.replay', [], ['-p', 'rate:=1.0'], tmp_path / 'u.log')
     assert code == 1 and 'usage' in out and 'Traceback' not in out, out
+
+
+def test_a_namespaced_logger_records_its_own_namespace(ros, tmp_path):
+    # `-r __ns:=/bench_ns`: its default simulator_ns / optimizer_ns are relative names, so it
+    # records /bench_ns/simulator/..., as the simulator under the same namespace publishes,
+    # and not the same topics of another bench at the root
+    node, _ = ros
+    log = tmp_path / 'ns.log'
+    proc = rosutil.start_node('mkm_ros.nodes.logger',
+                              logger_cmd(tmp_path / 'out', ['-r', '__ns:=/bench_ns']),
+                              rosutil.ros_env(), log)
+    pubs = {where: (node.create_publisher(String, where + EVENTS, EVENT_QOS),
+                    node.create_publisher(JointState, where + STATES, STATE_QOS))
+            for where in ('/bench_ns', '')}
+    try:
+        ours = pubs['/bench_ns']
+        end = time.monotonic() + 20
+        while time.monotonic() < end and min(p.get_subscription_count() for p in ours) < 1:
+            time.sleep(0.05)
+        assert min(p.get_subscription_count() for p in ours) == 1, log.read_text()
+        for where, n in (('/bench_ns', 30), ('', 12)):
+            events, states = pubs[where]
+            events.publish(event(f'run{n}', 'start', 'final', 0, n))
+            for k in range(n):
+                states.publish(state(k, k))
+            events.publish(event(f'run{n}', 'end', 'final', 0, n))
+        for p in ours:
+            assert p.wait_for_all_acked(Duration(seconds=10))
+        time.sleep(0.3)
+    finally:
+        code = rosutil.stop(proc, signal.SIGINT)
+        for pair in pubs.values():
+            for p in pair:
+                node.destroy_publisher(p)
+    out = log.read_text()
+    assert code == 0, out
+    files = list((tmp_path / 'out').glob('*.mcap'))
+    assert len(files) == 1, out
+    assert counts(files[0]) == {'/bench_ns' + STATES: 30, '/bench_ns' + EVENTS: 2}, out
+
+
+@pytest.mark.parametrize('module', ['simulator', 'logger', 'optimizer', 'replay'])
+def test_help_prints_usage_and_starts_no_node(module, tmp_path):
+    # `ros2 run mkm_ros <exe> --help`: the usage and the node's documentation, exit 0; the
+    # node is not started (a logger would open a recording in the working directory)
+    done = subprocess.run([sys.executable, '-m', f'mkm_ros.nodes.{module}', '--help'],
+                          env=rosutil.ros_env(), cwd=tmp_path, capture_output=True, text=True,
+                          timeout=60)
+    assert done.returncode == 0, done.stdout + done.stderr
+    lines = done.stdout.splitlines()
+    assert lines[0].startswith('usage:') and module in lines[0], done.stdout
+    doc = importlib.import_module(f'mkm_ros.nodes.{module}').__doc__
+    assert doc.splitlines()[0] in lines and doc.strip().splitlines()[-1] in lines, done.stdout
+    assert '[INFO]' not in done.stdout + done.stderr and not list(tmp_path.rglob('*.mcap'))

@@ -153,6 +153,21 @@ def test_optimizer_without_simulators_fails_clearly(tmp_path, monkeypatch):
     assert time.monotonic() - start < 20
     text = (tmp_path / 'opt.log').read_text()
     assert '[ERROR]' in text and 'nobody' in text and 'max_wait_s' in text
+    # Ctrl-C (SIGINT) or SIGTERM while it waits: a clean stop, exit 0, as ROS 2 nodes end
+    for sig in (signal.SIGINT, signal.SIGTERM):
+        log = tmp_path / f'stopped_{sig.name}.log'
+        with processes() as procs:
+            opt = optimizer(env, log, (4, 2), ['nobody'], ['-p', 'max_wait_s:=60.0'])
+            procs.append(opt)
+            end = time.monotonic() + 30
+            while 'masses scaled' not in log.read_text() and time.monotonic() < end:
+                time.sleep(0.1)  # up: the node has logged its set-up
+            time.sleep(1.0)  # and waiting for its simulator
+            code = rosutil.stop(opt, sig)
+            assert code == 0, (code, log.read_text())
+        text = log.read_text()
+        assert 'interrupted: the fit did not finish' in text, text
+        assert '[ERROR]' not in text and 'Traceback' not in text, text
 
 
 def test_optimizer_uses_only_its_benchs_simulators(tmp_path, monkeypatch):

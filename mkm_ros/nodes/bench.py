@@ -383,6 +383,9 @@ def run_graph(args, config: Path, overrides: dict, out: Path) -> str:
                       file=sys.stderr)
     if status != 0:
         raise InputError(f'optimizer failed with status {status} (log {out / "optimizer.log"})')
+    if not (out / 'result.json').is_file():  # stopped from outside (SIGINT): a clean exit
+        raise InputError(f'the optimizer ended without a result (interrupted?) (log '
+                         f'{out / "optimizer.log"})')
     return sims[0]
 
 

@@ -46,6 +46,7 @@ from mkm_ros.logging.decode import JOINT_STATE, STRING, Decoder, message_stamp_n
 from mkm_ros.logging.recorder import McapRecorder, timestamp_name
 from mkm_ros.logging.routing import Decision, Role, Route, Router, parse_json
 from mkm_ros.nodes import interface as api
+from mkm_ros.nodes.params import help_requested
 
 SPLITS = ('session', 'run')
 RECORD_DEPTH = 10_000  # subscription queue: /clock's 100 overflows when the CPU is shared
@@ -97,8 +98,12 @@ def _type_name(msg_type) -> str:
 
 
 def _topic(namespace: str, name: str) -> str:
-    """interface.py name ('~/x' private to the node at namespace, or absolute) -> topic."""
-    return f'/{namespace.strip("/")}/{name[2:]}' if name.startswith('~/') else name
+    """interface.py name ('~/x' private to the node at namespace, or absolute) -> topic.
+
+    A relative namespace gives a relative topic: the logger's node resolves it against its own
+    namespace and remappings (``Node.resolve_topic_name``), as every ROS 2 name is.
+    """
+    return f'{namespace.rstrip("/")}/{name[2:]}' if name.startswith('~/') else name
 
 
 class Logger(Node):
@@ -112,21 +117,24 @@ class Logger(Node):
         self.record_evaluations = self._param('record_evaluations', False,
                                               "also record runs of kind 'evaluation'")
         self.file_prefix = self._param('file_prefix', 'mkm_', 'file name prefix')
-        sim = self._param('simulator_ns', 'simulator', 'namespace+name of the simulator node')
-        opt = self._param('optimizer_ns', 'optimizer', 'namespace+name of the optimizer node')
+        sim = self._param('simulator_ns', 'simulator', 'namespace+name of the simulator node '
+                          "(relative to this logger's namespace unless it starts with '/')")
+        opt = self._param('optimizer_ns', 'optimizer', 'namespace+name of the optimizer node '
+                          "(relative to this logger's namespace unless it starts with '/')")
         self.bench_id = api.check_bench_id(self._param(
             'bench_id', '', 'record only the messages of this bench (run_event/progress/result '
             'bench_id; others by their publisher)'))
         self.flush_period_s = self._param('flush_period_s', FLUSH_PERIOD_S, 'a received '
                                           'message reaches the OS at most this long after [s]')
         self._check_parameters()
-        self.topics = {  # topic -> (message type, QoS, role)
-            _topic(sim, api.RUN_EVENT): (String, api.EVENT_QOS, Role.EVENT),
-            _topic(sim, api.MASS_STATES): (JointState, api.STATE_QOS, Role.STATE),
-            api.CLOCK: (Clock, api.CLOCK_QOS, Role.UNTAGGED),
-            _topic(opt, api.PROGRESS): (String, api.PROGRESS_QOS, Role.TAGGED),
-            _topic(opt, api.BEST_ERROR): (Float64, api.PROGRESS_QOS, Role.UNTAGGED),
-            _topic(opt, api.RESULT): (String, api.RESULT_QOS, Role.TAGGED)}
+        self.topics = {  # fully qualified topic -> (message type, QoS, role)
+            self.resolve_topic_name(name): spec for name, spec in (
+                (_topic(sim, api.RUN_EVENT), (String, api.EVENT_QOS, Role.EVENT)),
+                (_topic(sim, api.MASS_STATES), (JointState, api.STATE_QOS, Role.STATE)),
+                (api.CLOCK, (Clock, api.CLOCK_QOS, Role.UNTAGGED)),
+                (_topic(opt, api.PROGRESS), (String, api.PROGRESS_QOS, Role.TAGGED)),
+                (_topic(opt, api.BEST_ERROR), (Float64, api.PROGRESS_QOS, Role.UNTAGGED)),
+                (_topic(opt, api.RESULT), (String, api.RESULT_QOS, Role.TAGGED)))}
         self.router = Router(self.bench_id, self.record_evaluations)
         self.decoder = Decoder()
         self.session: McapRecorder | None = None
@@ -374,6 +382,8 @@ class Logger(Node):
 
 def main(args=None):
     """Run the logger until SIGINT/SIGTERM, then finalise its files (exit 1 on an error)."""
+    if help_requested('logger', __doc__, args):
+        return 0
     # our own handlers only set a flag: the spin loop stops between callbacks, never inside a
     # file write, then drains what was received and finalises the files
     rclpy.init(args=args, signal_handler_options=SignalHandlerOptions.NO)

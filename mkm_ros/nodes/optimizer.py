@@ -346,6 +346,8 @@ class Optimizer(Node):
 
 
 def main(args=None):
+    if P.help_requested('optimizer', __doc__, args):
+        return 0
     log = rclpy.logging.get_logger('optimizer')
     try:
         with rclpy.init(args=args):
@@ -369,12 +371,18 @@ def main(args=None):
             except (InputError, ParameterException, FitFailed) as exc:
                 log.error(str(exc))
                 return 1
+            except Exception:
+                if rclpy.ok():
+                    raise
+                # a signal shut the context down while the node was being built
+                raise KeyboardInterrupt from None
             finally:
                 if node is not None:
                     node.destroy_node()
     except (KeyboardInterrupt, ExternalShutdownException):
-        log.error('interrupted')
-        return 130
+        # Ctrl-C (SIGINT) or a shutdown from launch: a clean stop, as every ROS 2 node ends
+        log.info('interrupted: the fit did not finish, no result published')
+        return 0
     return 0
 
 

@@ -16,9 +16,11 @@ number (the policy of this package, documented in the README):
 from __future__ import annotations
 
 import math
+import sys
 
 from rcl_interfaces.msg import FloatingPointRange, IntegerRange, ParameterDescriptor
 from rclpy.parameter import Parameter
+from rclpy.utilities import remove_ros_args
 
 T = Parameter.Type
 
@@ -152,3 +154,19 @@ def plain(value):
     if value is not None and not isinstance(value, (str, bytes)) and hasattr(value, '__len__'):
         return list(value)
     return value
+
+
+def help_requested(executable: str, doc: str, args=None, usage: str = '') -> bool:
+    """Print the executable's help when -h or --help is among its non-ROS arguments.
+
+    ``ros2 run mkm_ros <executable> --help`` then prints a usage line and the node module's
+    docstring (what it does, its parameters) and the node is not started; True then.
+    """
+    argv = remove_ros_args(args if args is not None else sys.argv)[1:]
+    if '-h' not in argv and '--help' not in argv:
+        return False
+    print(usage or f'usage: ros2 run mkm_ros {executable} [--ros-args [-p NAME:=VALUE] '
+          '[--params-file FILE] [-r FROM:=TO]]')
+    print()
+    print(doc.strip())
+    return True

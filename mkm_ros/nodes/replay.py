@@ -32,6 +32,7 @@ from rclpy.utilities import remove_ros_args
 from mkm_ros.errors import InputError
 from mkm_ros.logging.definitions import split_type
 from mkm_ros.logging.reader import iter_recorded, read_topics
+from mkm_ros.nodes.params import help_requested
 
 REPLAY_DEPTH = 2000  # keep-last depth: a burst at rate 0 must not overwrite unacknowledged data
 ACK_TIMEOUT_S = 5.0
@@ -132,6 +133,8 @@ class Replay(Node):
 
 
 def main(args=None):
+    if help_requested('replay', __doc__, args, usage=f'{USAGE} (ros2 run mkm_ros replay ...)'):
+        return 0
     rclpy.init(args=args)
     log = rclpy.logging.get_logger('replay')
     node, failed = None, False
