@@ -243,6 +243,19 @@ def test_bad_inputs_end_in_one_error_line_and_exit_1(tmp_path):
     assert code == 1 and str(junk) in out and 'Traceback' not in out, out
     code, out = run_to_exit('mkm_ros.nodes.replay', [], ['-p', 'rate:=1.0'], tmp_path / 'u.log')
     assert code == 1 and 'usage' in out and 'Traceback' not in out, out
+    # a value of the wrong type or outside its declared range: ROS's own message, one line
+    for module, args, value, said in (
+            ('logger', [], 'flush_period_s:=often', "expecting type 'DOUBLE'"),
+            ('logger', [], 'flush_period_s:=90.0', 'out of range'),
+            ('logger', [], 'split:=weekly', 'expected one of'),
+            ('replay', [str(junk)], 'rate:=fast', "expecting type 'DOUBLE'"),
+            ('replay', [str(junk)], 'delay_s:=-2.0', 'out of range')):
+        code, out = run_to_exit(f'mkm_ros.nodes.{module}', args,
+                                ['-p', value, '-p', f'output_dir:={tmp_path}/out'],
+                                tmp_path / 'p.log')
+        errors = [line for line in out.splitlines() if 'ERROR' in line]
+        assert code == 1 and 'Traceback' not in out and len(errors) == 1, out
+        assert said in errors[0] and value.split(':=')[0] in errors[0], out
 
 
 def test_a_namespaced_logger_records_its_own_namespace(ros, tmp_path):

@@ -30,8 +30,8 @@ from collections import deque
 from typing import NamedTuple
 
 import rclpy
-from rcl_interfaces.msg import ParameterDescriptor
 from rclpy.clock import Clock as RosClock, ClockType
+from rclpy.exceptions import ParameterException
 from rclpy.executors import ExternalShutdownException, SingleThreadedExecutor
 from rclpy.node import Node
 from rclpy.qos import QoSCompatibility, QoSProfile, qos_check_compatible
@@ -46,6 +46,7 @@ from mkm_ros.logging.decode import JOINT_STATE, STRING, Decoder, message_stamp_n
 from mkm_ros.logging.recorder import McapRecorder, timestamp_name
 from mkm_ros.logging.routing import Decision, Role, Route, Router, parse_json
 from mkm_ros.nodes import interface as api
+from mkm_ros.nodes import params as P
 from mkm_ros.nodes.params import help_requested
 
 SPLITS = ('session', 'run')
@@ -113,7 +114,8 @@ class Logger(Node):
         super().__init__('logger')
         self.output_dir = self._param('output_dir', 'results', 'directory for the .mcap files')
         self.split = self._param('split', 'session', "'session' or 'run': one file per logger "
-                                 "session or per simulator run")
+                                 "session or per simulator run",
+                                 constraints='one of: ' + ', '.join(SPLITS))
         self.record_evaluations = self._param('record_evaluations', False,
                                               "also record runs of kind 'evaluation'")
         self.file_prefix = self._param('file_prefix', 'mkm_', 'file name prefix')
@@ -125,7 +127,8 @@ class Logger(Node):
             'bench_id', '', 'record only the messages of this bench (run_event/progress/result '
             'bench_id; others by their publisher)'))
         self.flush_period_s = self._param('flush_period_s', FLUSH_PERIOD_S, 'a received '
-                                          'message reaches the OS at most this long after [s]')
+                                          'message reaches the OS at most this long after [s]',
+                                          low=0.0, high=60.0, constraints='> 0 and <= 60 s')
         self._check_parameters()
         self.topics = {  # fully qualified topic -> (message type, QoS, role)
             self.resolve_topic_name(name): spec for name, spec in (
@@ -167,8 +170,10 @@ class Logger(Node):
                                f'(split={self.split}, record_evaluations='
                                f'{self.record_evaluations}, bench_id={self.bench_id!r})')
 
-    def _param(self, name, default, description):
-        descriptor = ParameterDescriptor(description=description, read_only=True)
+    def _param(self, name, default, description, **limits):
+        """Declare a read-only parameter, statically typed, with ROS's range (low, high) or
+        its constraints text where ``limits`` give them (``ros2 param describe`` shows them)."""
+        descriptor = P.descriptor(description, P.ros_type(default), read_only=True, **limits)
         return self.declare_parameter(name, default, descriptor).value
 
     def _check_parameters(self):
@@ -401,7 +406,7 @@ def main(args=None):
         node.drain(executor)
     except ExternalShutdownException:
         pass
-    except InputError as err:
+    except (InputError, ParameterException) as err:  # a bad value: one line, exit 1
         log.error(str(err))
         failed = True
     except OSError as err:

@@ -22,6 +22,7 @@ import time
 import rclpy
 from rcl_interfaces.msg import ParameterDescriptor
 from rclpy.duration import Duration
+from rclpy.exceptions import ParameterException
 from rclpy.executors import ExternalShutdownException
 from rclpy.impl.implementation_singleton import rclpy_implementation as _rclpy
 from rclpy.node import Node
@@ -32,6 +33,7 @@ from rclpy.utilities import remove_ros_args
 from mkm_ros.errors import InputError
 from mkm_ros.logging.definitions import split_type
 from mkm_ros.logging.reader import iter_recorded, read_topics
+from mkm_ros.nodes import params as P
 from mkm_ros.nodes.params import help_requested
 
 REPLAY_DEPTH = 2000  # keep-last depth: a burst at rate 0 must not overwrite unacknowledged data
@@ -68,15 +70,16 @@ class Replay(Node):
     def __init__(self, path: str, wait_for_subscribers: bool = False):
         super().__init__('replay')
         self.path = path
-        self.rate = self._param('rate', 1.0, 'speed factor on recorded times; 0 = flat out')
+        self.rate = self._param('rate', 1.0, 'speed factor on recorded times; 0 = flat out',
+                                low=0.0)
         self.loop = self._param('loop', False, 'start over at the end')
         self._param('topics', Parameter.Type.STRING_ARRAY, 'topics to replay (default all)')
         self.wait = self._param('wait_for_subscribers', wait_for_subscribers,
                                 'before playing, wait until every replayed topic has a '
                                 'matched subscription')
         self.wait_timeout_s = self._param('wait_timeout_s', 30.0, 'longest wait for '
-                                          'subscriptions [s], then play anyway')
-        self.delay_s = self._param('delay_s', 0.0, 'wait before playing [s]')
+                                          'subscriptions [s], then play anyway', low=0.0)
+        self.delay_s = self._param('delay_s', 0.0, 'wait before playing [s]', low=0.0)
         wanted = self.get_parameter_or(
             'topics', Parameter('topics', Parameter.Type.STRING_ARRAY, [])).value or []
         for name in ('rate', 'wait_timeout_s', 'delay_s'):
@@ -95,8 +98,14 @@ class Replay(Node):
         self.get_logger().info(f'replaying {len(self.topics)} topics from {path} '
                                f'(rate={self.rate}, loop={self.loop})')
 
-    def _param(self, name, default, description):
-        descriptor = ParameterDescriptor(description=description, read_only=True)
+    def _param(self, name, default, description, **limits):
+        """Declare a read-only parameter; with ``limits`` (low, high, constraints) statically
+        typed with ROS's range, as ``ros2 param describe`` shows it."""
+        if limits:
+            descriptor = P.descriptor(description, P.ros_type(default), read_only=True,
+                                      **limits)
+        else:
+            descriptor = ParameterDescriptor(description=description, read_only=True)
         return self.declare_parameter(name, default, descriptor).value
 
     def play_once(self, running) -> int:
@@ -160,7 +169,7 @@ def main(args=None):
     except RCLError:
         if rclpy.ok():
             raise  # a stop signal can invalidate the context between check and publish
-    except InputError as err:
+    except (InputError, ParameterException) as err:  # a bad value: one line, exit 1
         log.error(str(err))
         failed = True
     finally:
