@@ -248,14 +248,18 @@ def test_bad_inputs_end_in_one_error_line_and_exit_1(tmp_path):
             ('logger', [], 'flush_period_s:=often', "expecting type 'DOUBLE'"),
             ('logger', [], 'flush_period_s:=90.0', 'out of range'),
             ('logger', [], 'split:=weekly', 'expected one of'),
+            ('logger', [], 'simulator_ns:=sim-1', 'not a valid ROS name'),
             ('replay', [str(junk)], 'rate:=fast', "expecting type 'DOUBLE'"),
-            ('replay', [str(junk)], 'delay_s:=-2.0', 'out of range')):
+            ('replay', [str(junk)], 'delay_s:=-2.0', 'out of range'),
+            ('replay', [str(junk)], 'delay_s:=.inf', 'out of range'),
+            ('replay', [str(junk)], 'rate:=2', str(junk))):  # an integer for a double: taken
         code, out = run_to_exit(f'mkm_ros.nodes.{module}', args,
                                 ['-p', value, '-p', f'output_dir:={tmp_path}/out'],
                                 tmp_path / 'p.log')
         errors = [line for line in out.splitlines() if 'ERROR' in line]
         assert code == 1 and 'Traceback' not in out and len(errors) == 1, out
-        assert said in errors[0] and value.split(':=')[0] in errors[0], out
+        assert said in errors[0], out
+        assert value.split(':=')[0] in errors[0] or 'rate:=2' == value, out
 
 
 def test_a_namespaced_logger_records_its_own_namespace(ros, tmp_path):
@@ -310,3 +314,35 @@ def test_help_prints_usage_and_starts_no_node(module, tmp_path):
     doc = importlib.import_module(f'mkm_ros.nodes.{module}').__doc__
     assert doc.splitlines()[0] in lines and doc.strip().splitlines()[-1] in lines, done.stdout
     assert '[INFO]' not in done.stdout + done.stderr and not list(tmp_path.rglob('*.mcap'))
+
+
+def test_a_remapped_topic_is_recorded_and_routed_under_its_own_name(ros, tmp_path):
+    # -r /simulator/mass_states:=/rig/states: rcl remaps the subscription; the samples are
+    # recorded under the logger's name for them, beside their run's events, as readers expect
+    node, _ = ros
+    log = tmp_path / 'remap.log'
+    proc = rosutil.start_node('mkm_ros.nodes.logger', logger_cmd(
+        tmp_path / 'out', ['-r', f'{STATES}:=/rig/states']), rosutil.ros_env(), log)
+    events = node.create_publisher(String, EVENTS, EVENT_QOS)
+    states = node.create_publisher(JointState, '/rig/states', STATE_QOS)
+    try:
+        end = time.monotonic() + 20
+        while time.monotonic() < end and min(p.get_subscription_count()
+                                             for p in (events, states)) < 1:
+            time.sleep(0.05)
+        events.publish(event('rig1', 'start', 'final', 0, 25))
+        for k in range(25):
+            states.publish(state(k, k))
+        events.publish(event('rig1', 'end', 'final', 0, 25))
+        for p in (events, states):
+            assert p.wait_for_all_acked(Duration(seconds=10))
+        time.sleep(0.3)
+    finally:
+        code = rosutil.stop(proc, signal.SIGINT)
+        node.destroy_publisher(events)
+        node.destroy_publisher(states)
+    out = log.read_text()
+    assert code == 0, out
+    files = list((tmp_path / 'out').glob('*.mcap'))
+    assert len(files) == 1 and counts(files[0]) == {STATES: 25, EVENTS: 2}, out
+    assert [r.run_id for r in read_runs(files[0])] == ['rig1'], out

@@ -359,6 +359,8 @@ def run_graph(args, config: Path, overrides: dict, out: Path) -> str:
 
     *others, last = specs
     sims = [fqn(namespace, s.name) for s in others if s.executable == 'simulator']
+    for stale in ('result.json', 'diagnosis.json'):  # an earlier run's, in a reused --out
+        (out / stale).unlink(missing_ok=True)
     procs: list[Proc] = []
     status = None
     try:

@@ -32,6 +32,7 @@ from typing import NamedTuple
 import rclpy
 from rclpy.clock import Clock as RosClock, ClockType
 from rclpy.exceptions import ParameterException
+from rclpy.impl.implementation_singleton import rclpy_implementation as _rclpy
 from rclpy.executors import ExternalShutdownException, SingleThreadedExecutor
 from rclpy.node import Node
 from rclpy.qos import QoSCompatibility, QoSProfile, qos_check_compatible
@@ -48,6 +49,8 @@ from mkm_ros.logging.routing import Decision, Role, Route, Router, parse_json
 from mkm_ros.nodes import interface as api
 from mkm_ros.nodes import params as P
 from mkm_ros.nodes.params import help_requested
+
+RCLError = _rclpy.RCLError
 
 SPLITS = ('session', 'run')
 RECORD_DEPTH = 10_000  # subscription queue: /clock's 100 overflows when the CPU is shared
@@ -131,7 +134,7 @@ class Logger(Node):
                                           low=0.0, high=60.0, constraints='> 0 and <= 60 s')
         self._check_parameters()
         self.topics = {  # fully qualified topic -> (message type, QoS, role)
-            self.resolve_topic_name(name): spec for name, spec in (
+            self._expand(name): spec for name, spec in (
                 (_topic(sim, api.RUN_EVENT), (String, api.EVENT_QOS, Role.EVENT)),
                 (_topic(sim, api.MASS_STATES), (JointState, api.STATE_QOS, Role.STATE)),
                 (api.CLOCK, (Clock, api.CLOCK_QOS, Role.UNTAGGED)),
@@ -171,10 +174,25 @@ class Logger(Node):
                                f'{self.record_evaluations}, bench_id={self.bench_id!r})')
 
     def _param(self, name, default, description, **limits):
-        """Declare a read-only parameter, statically typed, with ROS's range (low, high) or
-        its constraints text where ``limits`` give them (``ros2 param describe`` shows them)."""
+        """Declare a read-only, statically typed parameter.
+
+        ``limits`` (low, high, constraints) become ROS's range and constraints text, as
+        ``ros2 param describe`` shows them.
+        """
         descriptor = P.descriptor(description, P.ros_type(default), read_only=True, **limits)
-        return self.declare_parameter(name, default, descriptor).value
+        return P.declare(self, name, default, descriptor)  # an integer for a double: a double
+
+    def _expand(self, name: str) -> str:
+        """Return the fully qualified name of a topic (namespace and ~ expanded).
+
+        Remapping rules are left to rcl, which applies them to the subscription: the topic is
+        recorded and routed under this name, as the bench's readers (logging.runs) expect.
+        """
+        try:
+            return self.resolve_topic_name(name, only_expand=True)
+        except RCLError as err:
+            raise InputError(f"parameters simulator_ns / optimizer_ns: '{name}' is not a valid "
+                             f'ROS name ({str(err).splitlines()[0]})') from None
 
     def _check_parameters(self):
         if self.split not in SPLITS:

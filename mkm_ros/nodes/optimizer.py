@@ -30,6 +30,7 @@ import rclpy
 from rclpy.duration import Duration
 from rclpy.exceptions import ParameterException
 from rclpy.executors import ExternalShutdownException, SingleThreadedExecutor
+from rclpy.impl.implementation_singleton import rclpy_implementation as _rclpy
 from rclpy.node import Node
 from rclpy.parameter import Parameter
 from std_msgs.msg import Float64, String
@@ -50,6 +51,8 @@ from mkm_ros.nodes.remotes import (MODES, Evaluator, FitFailed, Remote, Response
 from mkm_ros.nodes.simulator import schema_names
 from mkm_ros.reporting.output import check_output, write_json
 from mkm_ros.reporting.summary import fit_summary_lines
+
+RCLError = _rclpy.RCLError
 
 RESULT_GRACE_S = 0.3   # time RESULT has to reach subscribers before the node exits
 DISCOVERY_SETTLE_S = 1.0  # after the simulators answered: discovery of the rest of the graph
@@ -349,6 +352,7 @@ def main(args=None):
     if P.help_requested('optimizer', __doc__, args):
         return 0
     log = rclpy.logging.get_logger('optimizer')
+    published = False
     try:
         with rclpy.init(args=args):
             node = None
@@ -358,12 +362,13 @@ def main(args=None):
                 body = dict(result.to_json(node.problem), bench_id=node.bench_id, ros=ros)
                 if node.diagnose:
                     _, body['diagnosis'] = diagnose(node, result)
-                if node.result_json:
-                    write_json(node.result_json, body, node.inputs, 'result_json')
                 if node.diagnose and node.diagnosis_json:
                     write_json(node.diagnosis_json, body['diagnosis'], node.inputs,
                                'diagnosis_json')
+                if node.result_json:  # last: a result file says the run completed
+                    write_json(node.result_json, body, node.inputs, 'result_json')
                 node.publish_result(body)
+                published = True
                 print('\n'.join(fit_summary_lines(node.problem, result)))
                 for path in (node.result_json, node.diagnose and node.diagnosis_json):
                     if path:
@@ -371,7 +376,7 @@ def main(args=None):
             except (InputError, ParameterException, FitFailed) as exc:
                 log.error(str(exc))
                 return 1
-            except Exception:
+            except RCLError:
                 if rclpy.ok():
                     raise
                 # a signal shut the context down while the node was being built
@@ -381,7 +386,8 @@ def main(args=None):
                     node.destroy_node()
     except (KeyboardInterrupt, ExternalShutdownException):
         # Ctrl-C (SIGINT) or a shutdown from launch: a clean stop, as every ROS 2 node ends
-        log.info('interrupted: the fit did not finish, no result published')
+        log.info('interrupted after the result was published' if published else
+                 'interrupted: the fit did not finish, no result published')
         return 0
     return 0
 

@@ -16,6 +16,7 @@ subscribers have acknowledged, at most ACK_TIMEOUT_S) or on SIGINT; a bad file o
 line, exit 1.
 """
 import importlib
+import math
 import sys
 import time
 
@@ -38,6 +39,7 @@ from mkm_ros.nodes.params import help_requested
 
 REPLAY_DEPTH = 2000  # keep-last depth: a burst at rate 0 must not overwrite unacknowledged data
 ACK_TIMEOUT_S = 5.0
+MAX_WAIT_S = 86400.0  # wait_timeout_s, delay_s: at most a day
 RCLError = _rclpy.RCLError
 WAIT_FLAG = '--wait-for-subscribers'
 USAGE = (f'usage: replay FILE.mcap [{WAIT_FLAG}] [--ros-args -p rate:=1.0 -p loop:=false '
@@ -78,13 +80,16 @@ class Replay(Node):
                                 'before playing, wait until every replayed topic has a '
                                 'matched subscription')
         self.wait_timeout_s = self._param('wait_timeout_s', 30.0, 'longest wait for '
-                                          'subscriptions [s], then play anyway', low=0.0)
-        self.delay_s = self._param('delay_s', 0.0, 'wait before playing [s]', low=0.0)
+                                          'subscriptions [s], then play anyway', low=0.0,
+                                          high=MAX_WAIT_S)
+        self.delay_s = self._param('delay_s', 0.0, 'wait before playing [s]', low=0.0,
+                                   high=MAX_WAIT_S)
         wanted = self.get_parameter_or(
             'topics', Parameter('topics', Parameter.Type.STRING_ARRAY, [])).value or []
         for name in ('rate', 'wait_timeout_s', 'delay_s'):
-            if not getattr(self, name) >= 0:
-                raise InputError(f'parameter {name} {getattr(self, name)}: must be >= 0')
+            if not 0 <= getattr(self, name) < math.inf:
+                raise InputError(f'parameter {name} {getattr(self, name)}: must be >= 0 and '
+                                 'finite')
         recorded = read_topics(path)
         missing = sorted(set(wanted) - set(recorded))
         if missing:
@@ -99,13 +104,16 @@ class Replay(Node):
                                f'(rate={self.rate}, loop={self.loop})')
 
     def _param(self, name, default, description, **limits):
-        """Declare a read-only parameter; with ``limits`` (low, high, constraints) statically
-        typed with ROS's range, as ``ros2 param describe`` shows it."""
-        if limits:
+        """Declare a read-only parameter.
+
+        With ``limits`` (low, high, constraints) it is statically typed with ROS's range, as
+        ``ros2 param describe`` shows it.
+        """
+        if limits:  # an integer for a double: a double, as the other nodes take it
             descriptor = P.descriptor(description, P.ros_type(default), read_only=True,
                                       **limits)
-        else:
-            descriptor = ParameterDescriptor(description=description, read_only=True)
+            return P.declare(self, name, default, descriptor)
+        descriptor = ParameterDescriptor(description=description, read_only=True)
         return self.declare_parameter(name, default, descriptor).value
 
     def play_once(self, running) -> int:
