@@ -169,13 +169,14 @@ def test_second_load_path_engages_after_its_gap_between_engine_and_front():
     el, ms, _ = _force(law, k, c, params, np.zeros((2, 3)), x)
     assert np.allclose(ms[0], 0.0) and np.allclose(el, 0.0)  # the gap is still open
     assert np.allclose(ms[1], [0.0, 0.0, -5.0e4, 5.0e4])  # k2 (approach - gap), a force pair
-    # its start: the crush ahead of the engine (that zone at the uniform series stiffness),
-    # the cell behind it 10x stiffer, the damping kept; no own start without an engine mass
+    # its start: the crush ahead of the engine at the uniform series stiffness, the cell behind
+    # 10x stiffer, damping kept (bottoming out starts there too); none without an engine mass
     uniform = np.r_[2.0e6, 3.0e6, 6.0e6, np.full(3, 4.0e3)]  # in series 1 MN/m
     own = diagnosis.get('second_load_path').start_chain(chain, uniform)
     assert np.allclose(own, [3.0e7, 3.0e7, 1.0e6, 4.0e3, 4.0e3, 4.0e3])
     assert diagnosis.get('second_load_path').start_chain(Chain((9.0, 1.0), ('body', 'engine')),
                                                          uniform[[0, 3]]) is None
+    assert np.allclose(diagnosis.get('progressive_stiffness').start_chain(chain, uniform), own)
 
 
 def test_compiled_laws_match_their_numpy_reference():

@@ -24,6 +24,25 @@ def span_start(mass_names, n_masses: int) -> int:
     return 0
 
 
+def crumple_zone_chain(chain, uniform) -> np.ndarray | None:
+    """Return the uniform chain with its compliance ahead of the engine (k and c).
+
+    The crumple zone in front of the engine carries the series stiffness of the uniform chain,
+    each element behind it (firewall, passenger cell) is CAGE_STIFFER uniform elements stiff
+    (Kamal 1970: the engine travels to the barrier as the front crushes). None where the
+    chain names no engine mass (``span_start`` 0): the uniform chain is then that chain.
+    """
+    a = span_start(chain.names, chain.m.size)
+    if a == 0:
+        return None
+    e = chain.n_elements
+    x = np.array(uniform, float)
+    k_series = 1.0 / np.sum(1.0 / x[:e])
+    x[:a] = CAGE_STIFFER * e * k_series
+    x[a:e] = (e - a) * k_series
+    return x
+
+
 def load_path_force(t_s, h_s, x, v, delta, ddelta, k, c, params, state, element_out,
                     mass_out):
     """Apply the second load path: a spring that engages after a gap.
@@ -108,15 +127,7 @@ class SecondLoadPath(Effect):
         never reached and the path never engages. None where the path spans the whole chain
         (no engine mass): the uniform chain is then that chain.
         """
-        a = span_start(chain.names, chain.m.size)
-        if a == 0:
-            return None
-        e = chain.n_elements
-        x = np.array(uniform, float)
-        k_series = 1.0 / np.sum(1.0 / x[:e])
-        x[:a] = CAGE_STIFFER * e * k_series
-        x[a:e] = (e - a) * k_series
-        return x
+        return crumple_zone_chain(chain, uniform)
 
     def law(self, ctx):
         return SecondLoadPathLaw(ctx)

@@ -3,6 +3,7 @@ from __future__ import annotations
 
 import numpy as np
 
+from mkm_ros.diagnosis.effects.load_path import crumple_zone_chain
 from mkm_ros.model.extended import Effect, EffectParam
 from mkm_ros.model.laws import compile_law
 
@@ -122,6 +123,16 @@ class ProgressiveStiffness(Effect):
         dmax = scales['max_compression_m']
         return self.clip(np.array([[0.4 * dmax, 1.0, 1.0], [0.6 * dmax, 1.0, 1.0],
                                    [0.8 * dmax, 1.0, 1.0], [0.5 * dmax, 1.0, 2.0]]))
+
+    def start_chain(self, chain, uniform):
+        """Return the chain whose compression sits in the crumple zone ahead of the engine.
+
+        Bottoming out (Huang 2002 ch. 4) stiffens the front as the engine reaches the
+        firewall: from a reference whose compression sits elsewhere (dampers on their bound),
+        no onset is reached where the data stiffen (``load_path.crumple_zone_chain``, the
+        second load path's chain: both effects start from the same front).
+        """
+        return crumple_zone_chain(chain, uniform)
 
     def law(self, ctx):
         return ProgressiveStiffnessLaw(ctx)
