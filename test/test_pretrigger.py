@@ -137,3 +137,15 @@ def test_the_zero_is_the_mean_of_the_last_steps_before_t0_over_the_data_record()
         np.testing.assert_allclose(obj._zero('body_accel', lead), want, rtol=1e-12)
     assert obj._zero('body_accel', None) == 0.0
     assert obj._zero('body_accel', lead, 0) == 0.0  # no record before t = 0: no zero
+
+
+def test_a_streamed_late_contact_is_filtered_and_zeroed_as_the_diagnosis_compares_it():
+    # the simulator's filter_cfc stream (ExtendedModel with a cfc) of a contact before t = 0
+    # is the body curve the diagnosis compares with the data, bit for bit
+    from mkm_ros.diagnosis.model import body_curve
+    late, _ = _record(-0.006, filtered=True)
+    x = late.vector([K, C], {'time_offset': [-0.006]})[None]
+    streamed = ExtendedModel(late.problem, late.effects, cfc=60).simulate(x).a[..., 0]
+    compared = body_curve(late.problem, late.simulate(x))
+    np.testing.assert_array_equal(streamed, compared)
+    assert abs(compared[0, 0]) > 1.0  # the zero and the pulse before t = 0 are in both

@@ -138,7 +138,9 @@ def simulate_models(models, xs) -> list[SimResult]:
     """Simulate several extended models of one problem in few batch runs.
 
     Responses of several extended models of one problem in as few batch runs as possible
-    (``simulate_chains``), the body accelerations then CFC filtered in one call.
+    (``simulate_chains``), the body accelerations then CFC filtered in one call; a response
+    whose contact came before t = 0 is filtered with its motion before t = 0 and zeroed like the
+    data, as ``body_curve`` does it.
     """
     first = models[0]
     for mdl in models:
@@ -148,9 +150,11 @@ def simulate_models(models, xs) -> list[SimResult]:
     if first.cfc is None:
         return out
     dt = first.scenario.dt_s
-    if any(o.lead_a is not None for o in out):  # a contact before t = 0: its own lead each
-        body = np.vstack([filter_model_pulse(o.a[..., 0], dt, first.cfc, None if o.lead_a is None
-                                             else o.lead_a[..., 0]) for o in out])
+    if any(o.lead_a is not None for o in out):  # a contact before t = 0: its own lead each,
+        # filtered and zeroed as the objective does it (body_curve), at this model's class
+        zero = first.problem.target.signals['body_accel'].zero_samples
+        body = np.vstack([first.problem.objective.model_signal(
+            'body_accel', o.a, None, first.cfc, o.lead_a, zero) for o in out])
     else:
         body = filter_model_pulse(np.vstack([o.a[..., 0] for o in out]), dt, first.cfc)
     row = 0
