@@ -167,8 +167,19 @@ def test_a_sigkilled_logger_loses_at_most_its_flush_period(ros, tmp_path):
     at 0.5 s, five times the 0.1 s goal, for loaded CI machines (a sample DDS still had in
     flight counts as lost from its publication on); benchmarks/bench_logger.py measures it."""
     node, _ = ros
+    stalls = []
     for k, after_s in enumerate((1.2, 1.55, 1.9)):
-        r = kill_once(node, tmp_path / f'kill{k}', f'kill{os.getpid()}_{k}', after_s,
-                      FLUSH_PERIOD_S)
+        try:
+            r = kill_once(node, tmp_path / f'kill{k}', f'kill{os.getpid()}_{k}', after_s,
+                          FLUSH_PERIOD_S)
+        except AssertionError as err:
+            # a stream that never reaches a freshly matched logger (seen once in a quiet CI
+            # run: both sides matched, nothing arrived for 60 s) is a start-up stall, not
+            # what this test measures: once in the three kills it is run again on new topics
+            if 'the stream never reached the file' not in str(err) or stalls:
+                raise
+            stalls.append(str(err))
+            r = kill_once(node, tmp_path / f'kill{k}_again', f'kill{os.getpid()}_{k}_again',
+                          after_s, FLUSH_PERIOD_S)
         assert r.valid and r.recovered > 0, r.log
         assert r.recovered <= r.published and r.lost_s < 0.5, (r, r.log)
