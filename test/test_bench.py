@@ -59,8 +59,9 @@ def test_bench_end_to_end(tmp_path, monkeypatch):
     assert events[0]['parameters'] == result['parameters']
     # the recorded final run is the core's response of the best parameters
     best = problem.simulate(problem.vector(result['parameters']))
-    body = np.array([m.effort[0] for _, m in states])
-    np.testing.assert_array_equal(body, best.body_accel_mps2[0])
+    body = np.array([m.effort[0] for _, m in states])  # JointState effort: force, N
+    assert events[0]['effort_unit'] == 'N'
+    np.testing.assert_array_equal(body, best.body_accel_mps2[0] * events[0]['masses_kg'][0])
     stamps = np.array([m.header.stamp.sec + m.header.stamp.nanosec * 1e-9 for _, m in states])
     np.testing.assert_allclose(np.diff(stamps), problem.scenario.dt_s, atol=1e-9)
     span = (states[-1][0] - states[0][0]) * 1e-9  # receive times: paced at real time
@@ -137,7 +138,8 @@ def test_bench_diagnose_end_to_end(tmp_path, monkeypatch):
     split = dict(zip(ros_ext['effects'], np.split(np.array(ros_ext['effect_params']), np.cumsum(
         [fx.get(e).n_params for e in ros_ext['effects']])[:-1]))) if ros_ext['effects'] else {}
     sim = model.simulate(model.vector(kc, split))
-    np.testing.assert_array_equal(runs['extended'].a[:, 0], sim.body_accel_mps2[0])
+    # recorded as the force m·a (JointState effort) and read back over the mass: to an ulp
+    np.testing.assert_array_max_ulp(runs['extended'].a[:, 0], sim.body_accel_mps2[0], maxulp=1)
     # mkm compare of the MCAP: before and after, as the diagnosis scored them
     errors = {r['kind']: r['metrics']['error'] for r in compared['runs']}
     assert errors['baseline'] == pytest.approx(before, rel=REL)

@@ -16,11 +16,14 @@ from mkm_ros.fitting.problem import build_problem
 from mkm_ros.logging.recorder import McapRecorder
 
 
-def _record(path, problem, runs, bench_ids=None, extensions=None):
+def _record(path, problem, runs, bench_ids=None, extensions=None, effort_unit='N'):
     """Write runs as the simulator publishes them: start event, one JointState a sample, end.
 
-    extensions: per run, the start event's effects and effect_params (None: the plain chain).
+    extensions: per run, the start event's effects and effect_params (None: the plain chain);
+    effort_unit: 'N' (effort = m·a, the event gives masses_kg), None (a recording from before
+    the effort was a force: it carries the acceleration), or another event value.
     """
+    masses = np.asarray(problem.chain.masses_kg, float)
     t_ns = 1_000_000_000
     with McapRecorder(path) as rec:
         for k, (run_id, kind, x) in enumerate(runs):
@@ -29,6 +32,8 @@ def _record(path, problem, runs, bench_ids=None, extensions=None):
             start = {'run_id': run_id, 'event': 'start', 'kind': kind, 'stamp_s': 0.0,
                      'parameters': params, 'n_samples': int(sim.t_s.size),
                      'dt_s': problem.scenario.dt_s}
+            if effort_unit is not None:
+                start['effort_unit'], start['masses_kg'] = effort_unit, masses.tolist()
             if bench_ids:
                 start['bench_id'] = bench_ids[k]
             if extensions and extensions[k]:
@@ -38,7 +43,9 @@ def _record(path, problem, runs, bench_ids=None, extensions=None):
             for i, t in enumerate(sim.t_s):
                 t_ns += 1_000_000
                 msg = JointState(name=list(problem.chain.names), position=sim.x[0, i].tolist(),
-                                 velocity=sim.v[0, i].tolist(), effort=sim.a[0, i].tolist())
+                                 velocity=sim.v[0, i].tolist(),
+                                 effort=(sim.a[0, i] * (1.0 if effort_unit is None else masses)
+                                         ).tolist())
                 msg.header.stamp.sec, msg.header.stamp.nanosec = divmod(int(round(t * 1e9)),
                                                                         10 ** 9)
                 rec.write('/simulator/mass_states', 'sensor_msgs/msg/JointState',
@@ -70,6 +77,27 @@ def test_compare_reports_the_recorded_runs_like_fit(tmp_path, capsys):
                                                                       rel=1e-12)
         assert rec['samples'] == problem.scenario.n_samples
     assert (tmp_path / 'cmp_acceleration.png').exists()
+
+
+@pytest.mark.parametrize('unit', ['N', None])
+def test_compare_reads_the_effort_as_a_force_and_older_recordings_as_accelerations(
+        tmp_path, unit):
+    problem = build_problem(load_settings(default_config_path()), load_acd(None))
+    mcap, out = tmp_path / 'run.mcap', tmp_path / 'cmp.json'
+    _record(mcap, problem, [('r-base', 'baseline', problem.x_init)], effort_unit=unit)
+    assert main(['compare', str(mcap), '--json', str(out)]) == 0
+    ref = evaluate(problem, problem.simulate(problem.x_init))
+    assert json.loads(out.read_text())['runs'][0]['metrics']['error'] == pytest.approx(
+        ref['error'], rel=1e-12)
+
+
+def test_compare_refuses_an_effort_of_unknown_unit(tmp_path, capsys):
+    problem = build_problem(load_settings(default_config_path()), load_acd(None))
+    mcap = tmp_path / 'run.mcap'
+    _record(mcap, problem, [('r-base', 'baseline', problem.x_init)], effort_unit='lbf')
+    assert main(['compare', str(mcap)]) == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and "effort_unit 'lbf'" in err[0]
 
 
 def test_compare_bad_inputs(tmp_path, capsys):

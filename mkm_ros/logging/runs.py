@@ -10,6 +10,11 @@ from mkm_ros.logging.decode import JOINT_STATE, STRING, Decoder, stamp_ns
 from mkm_ros.logging.reader import iter_recorded, read_schemas, read_topics
 from mkm_ros.logging.timeline import RunTimeline
 
+# mass_states' effort is the net force on each mass, N (JointState's effort of a prismatic
+# joint); the run event says so in "effort_unit" and gives "masses_kg". A recording whose
+# events lack the field (before 2026-12-21) carries the acceleration there.
+EFFORT_UNIT = 'N'
+
 
 @dataclass(frozen=True)
 class RecordedRun:
@@ -17,10 +22,10 @@ class RecordedRun:
 
     t_s [s]: header stamps minus the start event's stamp_s (t = 0 at the run start, first
     contact); x [m], v [m/s], a [m/s²]: (T, N) positions, velocities and accelerations (the
-    JointState effort field) of masses ``names`` (m1 rear body .. mN front), SAE X forward, as
-    recorded (not checked for NaN). start/end: the RunEvent JSON dicts (end None if the
-    recording stopped before the run ended). bench_id: the start event's ('' if absent);
-    namespace: the simulator's ('/simulator').
+    JointState effort, a force, over the run event's masses_kg) of masses ``names`` (m1 rear
+    body .. mN front), SAE X forward, as recorded (not checked for NaN). start/end: the
+    RunEvent JSON dicts (end None if the recording stopped before the run ended). bench_id:
+    the start event's ('' if absent); namespace: the simulator's ('/simulator').
     """
 
     run_id: str
@@ -44,6 +49,18 @@ def _stack(rows: list[np.ndarray], n: int, what: str, where: str) -> np.ndarray:
     if any(np.shape(r) != (n,) for r in rows):
         raise InputError(f'{where}: {what} length differs from the {n} joint names')
     return np.vstack(rows).astype(float) if rows else np.zeros((0, n))
+
+
+def _accel(effort: np.ndarray, start: dict, where: str) -> np.ndarray:
+    """Return the accelerations (m/s²) of a run's recorded efforts (see EFFORT_UNIT)."""
+    unit = start.get('effort_unit')
+    if unit is None or not effort.size:
+        return effort  # recorded before the effort became a force: it is the acceleration
+    masses = np.asarray(start.get('masses_kg') or [], float)
+    if unit != EFFORT_UNIT or masses.shape != (effort.shape[1],) or not np.all(masses > 0):
+        raise InputError(f'{where}: effort_unit {unit!r} with masses_kg {list(masses)}: '
+                         f'expected {EFFORT_UNIT!r} and one positive mass per joint')
+    return effort / masses
 
 
 def _run_topics(path: str, simulator_ns: str | None) -> list[str]:
@@ -88,7 +105,7 @@ def _assemble(path: str, ns: str, run_id: str, r: dict) -> RecordedRun:
         t_s=np.array([stamp_ns(s.header.stamp) for s in states], dtype=float) * 1e-9 - t0,
         x=_stack([s.position for s in states], len(names), 'position', where),
         v=_stack([s.velocity for s in states], len(names), 'velocity', where),
-        a=_stack([s.effort for s in states], len(names), 'effort', where),
+        a=_accel(_stack([s.effort for s in states], len(names), 'effort', where), start, where),
         names=names, start=start, end=r['end'])
 
 

@@ -13,8 +13,9 @@ from mkm_ros.errors import InputError
 
 # simulator (node name 'simulator' by default)
 MASS_STATES = '~/mass_states'  # sensor_msgs/msg/JointState: name=mass names, position x [m],
-#                                velocity v [m/s], effort = acceleration a [m/s²] (JointState has
-#                                no acceleration field); header.stamp = simulated time (/clock)
+#                                velocity v [m/s], effort = net force m·a on the mass [N]
+#                                (JointState's effort of a prismatic joint; a = effort / the
+#                                run event's masses_kg); header.stamp = simulated time (/clock)
 RUN_EVENT = '~/run_event'      # std_msgs/msg/String, JSON: see RunEvent fields below
 CLOCK = '/clock'               # rosgraph_msgs/msg/Clock, simulated time
 EVALUATE = '~/evaluate'        # std_srvs/srv/Trigger: simulate the current parameters as fast as
@@ -50,10 +51,12 @@ RESULT = '~/result'            # std_msgs/msg/String, JSON summary at the end (t
 # {name: value}, "n_samples": int, "dt_s": float, "acd_source": str, "package_version": str}
 # The simulator adds: "node", "real_time_factor", "stable", "mass_names" (m1..mN, as on
 # MASS_STATES), "mass_labels" (the chain's descriptive names), "masses_kg" (as
-# simulated, kg), "v0_mps", "scenario_kind", "duration_s", "settings" (its other parameters),
+# simulated, kg), "effort_unit" ("N": MASS_STATES' effort is m·a; recordings without it, from
+# before 2026-12-21, carry the acceleration there), "v0_mps", "scenario_kind",
+# "duration_s", "settings" (its other parameters),
 # the chain's extension: "effects" (names, [] = linear chain), "effect_params" (SI, effect
 # order; also in "parameters" as "<effect>.<param>"), "filter_cfc" (0 = unfiltered; else the
-# body acceleration, effort of m1, is CFC filtered), "diagnosis_substeps";
+# body acceleration, effort of m1 over its mass, is CFC filtered), "diagnosis_substeps";
 # and on "end": "samples_sent", "complete" (false if stopped early), "wall_time_s".
 # Evaluations publish no run events unless the simulator's stream_evaluations is true.
 

@@ -59,6 +59,7 @@ from mkm_ros.nodes import interface as api
 from mkm_ros.nodes import params as P
 from mkm_ros.nodes.bounded_service import BoundedService
 from mkm_ros.nodes.sim_state import KC_MAX, SimState, build_state, ext_state
+from mkm_ros.logging.runs import EFFORT_UNIT
 from mkm_ros.nodes.streaming import Run, Streamer
 
 SIM_GROUPS = ('model.', 'scenario.', 'objective.')  # with 'acd': the SCHEMA part a simulator uses
@@ -301,6 +302,7 @@ class Simulator(Node):
                  'node': self.get_fully_qualified_name(), 'real_time_factor': rtf,
                  'stable': bool(sim.stable[0]), 'mass_names': api.mass_names(p.chain.n_masses),
                  'mass_labels': list(p.chain.names), 'masses_kg': list(p.chain.masses_kg),
+                 'effort_unit': EFFORT_UNIT,
                  'v0_mps': p.scenario.v0_mps, 'scenario_kind': p.scenario.kind,
                  'duration_s': p.scenario.duration_s,
                  'settings': {n: v for n, v in state.values.items() if n not in kc}}

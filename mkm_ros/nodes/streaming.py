@@ -1,7 +1,8 @@
 """The simulator's streaming thread: computed runs published sample by sample, paced in time.
 
 A Run is a trajectory already computed by the core; the Streamer publishes it on mass_states
-(sensor_msgs/JointState: position x [m], velocity v [m/s], effort = acceleration a [m/s²]),
+(sensor_msgs/JointState: position x [m], velocity v [m/s], effort = net force m·a [N], as
+JointState defines effort for a prismatic joint; the run event's masses_kg give a back),
 optionally /clock, with start and end events on run_event, from one background thread so the
 node's executor keeps answering services while a live 1 kHz run streams.
 """
@@ -90,6 +91,7 @@ class Streamer:
         base_ns = self._sim_clock_ns
         stamps = base_ns + np.rint(run.t_s * 1e9).astype(np.int64)
         msg = JointState(name=list(run.event['mass_names']))
+        force = run.a * np.asarray(run.event['masses_kg'], float)  # N: JointState's effort
         clock = Clock()
         self._publish_event(run, 'start', int(stamps[0]))
         period = run.event['dt_s'] / run.rtf if run.rtf > 0 else 0.0
@@ -102,7 +104,7 @@ class Streamer:
             msg.header.stamp = stamp
             msg.position = array.array('d', run.x[n].tobytes())
             msg.velocity = array.array('d', run.v[n].tobytes())
-            msg.effort = array.array('d', run.a[n].tobytes())
+            msg.effort = array.array('d', force[n].tobytes())
             if period:
                 deadline = t0 + n * period
                 while (left := deadline - time.perf_counter()) > 0:
