@@ -16,24 +16,29 @@ from mkm_ros.fitting.problem import build_problem
 from mkm_ros.logging.recorder import McapRecorder
 
 
-def _record(path, problem, runs, bench_ids=None, extensions=None, effort_unit='N'):
+def _record(path, problem, runs, bench_ids=None, extensions=None, effort_unit='N',
+            masses_in_event=None, effort_units=None):
     """Write runs as the simulator publishes them: start event, one JointState a sample, end.
 
     extensions: per run, the start event's effects and effect_params (None: the plain chain);
     effort_unit: 'N' (effort = m·a, the event gives masses_kg), None (a recording from before
-    the effort was a force: it carries the acceleration), or another event value.
+    the effort was a force: it carries the acceleration), or another event value; per run in
+    effort_units; masses_in_event: the event's masses_kg in place of the chain's.
     """
     masses = np.asarray(problem.chain.masses_kg, float)
     t_ns = 1_000_000_000
     with McapRecorder(path) as rec:
         for k, (run_id, kind, x) in enumerate(runs):
+            effort_unit = effort_units[k] if effort_units else effort_unit
             sim = problem.simulate(x)
             params = problem.parameters(x)
             start = {'run_id': run_id, 'event': 'start', 'kind': kind, 'stamp_s': 0.0,
                      'parameters': params, 'n_samples': int(sim.t_s.size),
                      'dt_s': problem.scenario.dt_s}
             if effort_unit is not None:
-                start['effort_unit'], start['masses_kg'] = effort_unit, masses.tolist()
+                start['effort_unit'] = effort_unit
+                start['masses_kg'] = masses.tolist() if masses_in_event is None \
+                    else masses_in_event
             if bench_ids:
                 start['bench_id'] = bench_ids[k]
             if extensions and extensions[k]:
@@ -91,13 +96,30 @@ def test_compare_reads_the_effort_as_a_force_and_older_recordings_as_acceleratio
         ref['error'], rel=1e-12)
 
 
-def test_compare_refuses_an_effort_of_unknown_unit(tmp_path, capsys):
+@pytest.mark.parametrize('unit, masses, shown', [
+    ('lbf', None, "effort_unit 'lbf'"), ('N', [1000.0, 50.0], 'masses_kg [1000.0, 50.0]'),
+    ('N', 'abc', "masses_kg 'abc'"), ('N', {'m1': 1.0}, "masses_kg {'m1'"),
+    ('N', [float('inf')] * 7, 'masses_kg [inf'), ('N', [-1.0] * 7, 'masses_kg [-1.0')])
+def test_compare_refuses_an_effort_it_cannot_turn_into_accelerations(tmp_path, capsys, unit,
+                                                                     masses, shown):
     problem = build_problem(load_settings(default_config_path()), load_acd(None))
     mcap = tmp_path / 'run.mcap'
-    _record(mcap, problem, [('r-base', 'baseline', problem.x_init)], effort_unit='lbf')
+    _record(mcap, problem, [('r-base', 'baseline', problem.x_init)], effort_unit=unit,
+            masses_in_event=masses)
     assert main(['compare', str(mcap)]) == 2
     err = capsys.readouterr().err.strip().splitlines()
-    assert len(err) == 1 and "effort_unit 'lbf'" in err[0]
+    assert len(err) == 1 and shown in err[0] and 'r-base' in err[0], err
+
+
+def test_compare_of_one_run_is_not_blocked_by_another_runs_bad_event(tmp_path, capsys):
+    problem = build_problem(load_settings(default_config_path()), load_acd(None))
+    merged = tmp_path / 'both.mcap'  # the good run, then one whose event the reader refuses
+    _record(merged, problem, [('r-good', 'baseline', problem.x_init),
+                              ('r-bad', 'baseline', problem.x_init)],
+            effort_units=['N', 'lbf'])
+    out = tmp_path / 'cmp.json'
+    assert main(['compare', str(merged), '--run', 'r-good', '--json', str(out)]) == 0
+    assert [r['run_id'] for r in json.loads(out.read_text())['runs']] == ['r-good']
 
 
 def test_compare_bad_inputs(tmp_path, capsys):

@@ -6,14 +6,10 @@ from dataclasses import dataclass
 import numpy as np
 
 from mkm_ros.errors import InputError
+from mkm_ros.units import EFFORT_UNIT
 from mkm_ros.logging.decode import JOINT_STATE, STRING, Decoder, stamp_ns
 from mkm_ros.logging.reader import iter_recorded, read_schemas, read_topics
 from mkm_ros.logging.timeline import RunTimeline
-
-# mass_states' effort is the net force on each mass, N (JointState's effort of a prismatic
-# joint); the run event says so in "effort_unit" and gives "masses_kg". A recording whose
-# events lack the field (before 2026-12-21) carries the acceleration there.
-EFFORT_UNIT = 'N'
 
 
 @dataclass(frozen=True)
@@ -21,11 +17,14 @@ class RecordedRun:
     """One simulator run rebuilt from a recording (also readable as ``run['x']``).
 
     t_s [s]: header stamps minus the start event's stamp_s (t = 0 at the run start, first
-    contact); x [m], v [m/s], a [m/s²]: (T, N) positions, velocities and accelerations (the
-    JointState effort, a force, over the run event's masses_kg) of masses ``names`` (m1 rear
-    body .. mN front), SAE X forward, as recorded (not checked for NaN). start/end: the
-    RunEvent JSON dicts (end None if the recording stopped before the run ended). bench_id:
-    the start event's ('' if absent); namespace: the simulator's ('/simulator').
+    contact); x [m], v [m/s], effort: (T, N) positions, velocities and JointState efforts (N,
+    or m/s² in recordings from before the effort was a force: units.EFFORT_UNIT) of masses
+    ``names`` (m1 rear body .. mN front), SAE X forward, as recorded (not checked for NaN);
+    ``a`` the accelerations (m/s², the efforts over the run event's masses_kg; an InputError
+    for this run alone when the event does not allow that). start/end: the RunEvent JSON
+    dicts (end None if the recording stopped before the run ended). bench_id: the start
+    event's ('' if absent); namespace: the simulator's ('/simulator'); where: the file and
+    topic, for messages.
     """
 
     run_id: str
@@ -36,13 +35,19 @@ class RecordedRun:
     t_s: np.ndarray
     x: np.ndarray
     v: np.ndarray
-    a: np.ndarray
+    effort: np.ndarray
     names: list[str]
     start: dict
     end: dict | None
+    where: str = ''
 
     def __getitem__(self, key):
         return getattr(self, key)
+
+    @property
+    def a(self) -> np.ndarray:
+        """Accelerations (T, N), m/s²: the efforts over the masses (units.EFFORT_UNIT)."""
+        return _accel(self.effort, self.start, self.where)
 
 
 def _stack(rows: list[np.ndarray], n: int, what: str, where: str) -> np.ndarray:
@@ -56,10 +61,15 @@ def _accel(effort: np.ndarray, start: dict, where: str) -> np.ndarray:
     unit = start.get('effort_unit')
     if unit is None or not effort.size:
         return effort  # recorded before the effort became a force: it is the acceleration
-    masses = np.asarray(start.get('masses_kg') or [], float)
-    if unit != EFFORT_UNIT or masses.shape != (effort.shape[1],) or not np.all(masses > 0):
-        raise InputError(f'{where}: effort_unit {unit!r} with masses_kg {list(masses)}: '
-                         f'expected {EFFORT_UNIT!r} and one positive mass per joint')
+    given = start.get('masses_kg')
+    try:
+        masses = np.asarray(given if given is not None else [], float)
+    except (TypeError, ValueError):
+        masses = np.array([np.nan])
+    if (unit != EFFORT_UNIT or masses.shape != (effort.shape[1],)
+            or not np.all(np.isfinite(masses) & (masses > 0))):
+        raise InputError(f'{where}: effort_unit {unit!r} with masses_kg {given!r}: expected '
+                         f'{EFFORT_UNIT!r} and one finite positive mass per joint')
     return effort / masses
 
 
@@ -105,8 +115,8 @@ def _assemble(path: str, ns: str, run_id: str, r: dict) -> RecordedRun:
         t_s=np.array([stamp_ns(s.header.stamp) for s in states], dtype=float) * 1e-9 - t0,
         x=_stack([s.position for s in states], len(names), 'position', where),
         v=_stack([s.velocity for s in states], len(names), 'velocity', where),
-        a=_accel(_stack([s.effort for s in states], len(names), 'effort', where), start, where),
-        names=names, start=start, end=r['end'])
+        effort=_stack([s.effort for s in states], len(names), 'effort', where),
+        names=names, start=start, end=r['end'], where=where)
 
 
 def read_runs(path, simulator_ns: str | None = None,

@@ -13,9 +13,10 @@ from mkm_ros.errors import InputError
 
 # simulator (node name 'simulator' by default)
 MASS_STATES = '~/mass_states'  # sensor_msgs/msg/JointState: name=mass names, position x [m],
-#                                velocity v [m/s], effort = net force m·a on the mass [N]
-#                                (JointState's effort of a prismatic joint; a = effort / the
-#                                run event's masses_kg); header.stamp = simulated time (/clock)
+#                                velocity v [m/s], effort = m·a [N], the mass times the
+#                                streamed acceleration (JointState's effort of a prismatic
+#                                joint; a = effort / the run event's masses_kg, units.py
+#                                EFFORT_UNIT); header.stamp = simulated time (/clock)
 RUN_EVENT = '~/run_event'      # std_msgs/msg/String, JSON: see RunEvent fields below
 CLOCK = '/clock'               # rosgraph_msgs/msg/Clock, simulated time
 EVALUATE = '~/evaluate'        # std_srvs/srv/Trigger: simulate the current parameters as fast as

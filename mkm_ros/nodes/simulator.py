@@ -59,8 +59,8 @@ from mkm_ros.nodes import interface as api
 from mkm_ros.nodes import params as P
 from mkm_ros.nodes.bounded_service import BoundedService
 from mkm_ros.nodes.sim_state import KC_MAX, SimState, build_state, ext_state
-from mkm_ros.logging.runs import EFFORT_UNIT
 from mkm_ros.nodes.streaming import Run, Streamer
+from mkm_ros.units import EFFORT_UNIT
 
 SIM_GROUPS = ('model.', 'scenario.', 'objective.')  # with 'acd': the SCHEMA part a simulator uses
 RUN_KINDS = ('baseline', 'final', 'extended')

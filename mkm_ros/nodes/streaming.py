@@ -1,8 +1,9 @@
 """The simulator's streaming thread: computed runs published sample by sample, paced in time.
 
 A Run is a trajectory already computed by the core; the Streamer publishes it on mass_states
-(sensor_msgs/JointState: position x [m], velocity v [m/s], effort = net force m·a [N], as
-JointState defines effort for a prismatic joint; the run event's masses_kg give a back),
+(sensor_msgs/JointState: position x [m], velocity v [m/s], effort = m·a [N], the mass times
+the streamed acceleration, as JointState defines effort for a prismatic joint; the run
+event's masses_kg give a back),
 optionally /clock, with start and end events on run_event, from one background thread so the
 node's executor keeps answering services while a live 1 kHz run streams.
 """
