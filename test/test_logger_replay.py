@@ -316,6 +316,18 @@ def test_help_prints_usage_and_starts_no_node(module, tmp_path):
     assert '[INFO]' not in done.stdout + done.stderr and not list(tmp_path.rglob('*.mcap'))
 
 
+@pytest.mark.parametrize('module', ['simulator', 'logger', 'optimizer', 'replay'])
+@pytest.mark.parametrize('ros_args', [['-p'], ['-p', 'k1'], ['--params-file'], ['-r', 'a']])
+def test_unparsable_ros_arguments_are_one_error_line_and_exit_2(module, ros_args, tmp_path):
+    done = subprocess.run([sys.executable, '-m', f'mkm_ros.nodes.{module}', '--ros-args',
+                           *ros_args], env=rosutil.ros_env(), cwd=tmp_path,
+                          capture_output=True, text=True, timeout=60)
+    err = done.stderr.strip().splitlines()
+    assert done.returncode == 2 and len(err) == 1, done.stdout + done.stderr
+    assert err[0].startswith(f'{module}: invalid ROS arguments:') and '/project/' not in err[0]
+    assert not done.stdout and not list(tmp_path.rglob('*.mcap'))
+
+
 def test_a_remapped_topic_is_recorded_and_routed_under_its_own_name(ros, tmp_path):
     # -r /simulator/mass_states:=/rig/states: rcl remaps the subscription; the samples are
     # recorded under the logger's name for them, beside their run's events, as readers expect

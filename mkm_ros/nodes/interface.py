@@ -7,9 +7,13 @@ Only standard message types are used, so any ROS 2 tool decodes everything.
 import hashlib
 
 import numpy as np
+from rclpy.impl.implementation_singleton import rclpy_implementation as _rclpy
 from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
 
 from mkm_ros.errors import InputError
+
+# rcl's errors (an invalid ROS argument, a context shut down under a call): one base class
+RCLError = _rclpy.RCLError
 
 # simulator (node name 'simulator' by default)
 MASS_STATES = '~/mass_states'  # sensor_msgs/msg/JointState: name=mass names, position x [m],

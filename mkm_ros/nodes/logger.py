@@ -32,7 +32,6 @@ from typing import NamedTuple
 import rclpy
 from rclpy.clock import Clock as RosClock, ClockType
 from rclpy.exceptions import ParameterException
-from rclpy.impl.implementation_singleton import rclpy_implementation as _rclpy
 from rclpy.executors import ExternalShutdownException, SingleThreadedExecutor
 from rclpy.node import Node
 from rclpy.qos import QoSCompatibility, QoSProfile, qos_check_compatible
@@ -48,9 +47,9 @@ from mkm_ros.logging.recorder import McapRecorder, timestamp_name
 from mkm_ros.logging.routing import Decision, Role, Route, Router, parse_json
 from mkm_ros.nodes import interface as api
 from mkm_ros.nodes import params as P
-from mkm_ros.nodes.params import help_requested
+from mkm_ros.nodes.interface import RCLError
+from mkm_ros.nodes.params import early_exit
 
-RCLError = _rclpy.RCLError
 
 SPLITS = ('session', 'run')
 RECORD_DEPTH = 10_000  # subscription queue: /clock's 100 overflows when the CPU is shared
@@ -405,8 +404,8 @@ class Logger(Node):
 
 def main(args=None):
     """Run the logger until SIGINT/SIGTERM, then finalise its files (exit 1 on an error)."""
-    if help_requested('logger', __doc__, args):
-        return 0
+    if (code := early_exit('logger', __doc__, args)) is not None:
+        return code
     # our own handlers only set a flag: the spin loop stops between callbacks, never inside a
     # file write, then drains what was received and finalises the files
     rclpy.init(args=args, signal_handler_options=SignalHandlerOptions.NO)
@@ -440,4 +439,4 @@ def main(args=None):
 
 
 if __name__ == '__main__':
-    main()
+    raise SystemExit(main())

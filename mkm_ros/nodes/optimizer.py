@@ -30,7 +30,6 @@ import rclpy
 from rclpy.duration import Duration
 from rclpy.exceptions import ParameterException
 from rclpy.executors import ExternalShutdownException, SingleThreadedExecutor
-from rclpy.impl.implementation_singleton import rclpy_implementation as _rclpy
 from rclpy.node import Node
 from rclpy.parameter import Parameter
 from std_msgs.msg import Float64, String
@@ -45,6 +44,7 @@ from mkm_ros.fitting.problem import build_problem
 from mkm_ros.fitting.pso import Swarm
 from mkm_ros.nodes import interface as api
 from mkm_ros.nodes import params as P
+from mkm_ros.nodes.interface import RCLError
 from mkm_ros.nodes.optimizer_diagnosis import diagnose
 from mkm_ros.nodes.remotes import (MODES, Evaluator, FitFailed, Remote, Response, check_same,
                                    doubles)
@@ -52,7 +52,6 @@ from mkm_ros.nodes.simulator import schema_names
 from mkm_ros.reporting.output import check_output, write_json
 from mkm_ros.reporting.summary import fit_summary_lines
 
-RCLError = _rclpy.RCLError
 
 RESULT_GRACE_S = 0.3   # time RESULT has to reach subscribers before the node exits
 DISCOVERY_SETTLE_S = 1.0  # after the simulators answered: discovery of the rest of the graph
@@ -349,8 +348,8 @@ class Optimizer(Node):
 
 
 def main(args=None):
-    if P.help_requested('optimizer', __doc__, args):
-        return 0
+    if (code := P.early_exit('optimizer', __doc__, args)) is not None:
+        return code
     log = rclpy.logging.get_logger('optimizer')
     published = False
     try:

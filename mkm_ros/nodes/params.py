@@ -22,6 +22,8 @@ from rcl_interfaces.msg import FloatingPointRange, IntegerRange, ParameterDescri
 from rclpy.parameter import Parameter
 from rclpy.utilities import remove_ros_args
 
+from mkm_ros.nodes.interface import RCLError
+
 T = Parameter.Type
 
 
@@ -156,17 +158,25 @@ def plain(value):
     return value
 
 
-def help_requested(executable: str, doc: str, args=None, usage: str = '') -> bool:
-    """Print the executable's help when -h or --help is among its non-ROS arguments.
+def early_exit(executable: str, doc: str, args=None, usage: str = '') -> int | None:
+    """Return the exit status of a node that must not start, or None to start it.
 
-    ``ros2 run mkm_ros <executable> --help`` then prints a usage line and the node module's
-    docstring (what it does, its parameters) and the node is not started; True then.
+    0 when -h or --help is among its non-ROS arguments: ``ros2 run mkm_ros <executable>
+    --help`` prints a usage line and the node module's docstring (what it does, its
+    parameters). 2 when rcl cannot parse its ROS arguments (``--ros-args -p`` without a rule,
+    ``--params-file`` without a file, ...): one error line on stderr, as for any bad input.
     """
-    argv = remove_ros_args(args if args is not None else sys.argv)[1:]
+    usage = usage or (f'usage: ros2 run mkm_ros {executable} [--ros-args [-p NAME:=VALUE] '
+                      '[--params-file FILE] [-r FROM:=TO]]')
+    try:
+        argv = remove_ros_args(args if args is not None else sys.argv)[1:]
+    except RCLError as exc:  # rcl's message, without its C source locations
+        message = str(exc).split(', at /')[0]
+        print(f'{executable}: invalid ROS arguments: {message} ({usage})', file=sys.stderr)
+        return 2
     if '-h' not in argv and '--help' not in argv:
-        return False
-    print(usage or f'usage: ros2 run mkm_ros {executable} [--ros-args [-p NAME:=VALUE] '
-          '[--params-file FILE] [-r FROM:=TO]]')
+        return None
+    print(usage)
     print()
     print(doc.strip())
-    return True
+    return 0

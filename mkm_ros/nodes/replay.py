@@ -25,7 +25,6 @@ from rcl_interfaces.msg import ParameterDescriptor
 from rclpy.duration import Duration
 from rclpy.exceptions import ParameterException
 from rclpy.executors import ExternalShutdownException
-from rclpy.impl.implementation_singleton import rclpy_implementation as _rclpy
 from rclpy.node import Node
 from rclpy.parameter import Parameter
 from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
@@ -35,12 +34,12 @@ from mkm_ros.errors import InputError
 from mkm_ros.logging.definitions import split_type
 from mkm_ros.logging.reader import iter_recorded, read_topics
 from mkm_ros.nodes import params as P
-from mkm_ros.nodes.params import help_requested
+from mkm_ros.nodes.interface import RCLError
+from mkm_ros.nodes.params import early_exit
 
 REPLAY_DEPTH = 2000  # keep-last depth: a burst at rate 0 must not overwrite unacknowledged data
 ACK_TIMEOUT_S = 5.0
 MAX_WAIT_S = 86400.0  # wait_timeout_s, delay_s: at most a day
-RCLError = _rclpy.RCLError
 WAIT_FLAG = '--wait-for-subscribers'
 USAGE = (f'usage: replay FILE.mcap [{WAIT_FLAG}] [--ros-args -p rate:=1.0 -p loop:=false '
          f'-p topics:=[...]]')
@@ -150,8 +149,9 @@ class Replay(Node):
 
 
 def main(args=None):
-    if help_requested('replay', __doc__, args, usage=f'{USAGE} (ros2 run mkm_ros replay ...)'):
-        return 0
+    if (code := early_exit('replay', __doc__, args,
+                           usage=f'{USAGE} (ros2 run mkm_ros replay ...)')) is not None:
+        return code
     rclpy.init(args=args)
     log = rclpy.logging.get_logger('replay')
     node, failed = None, False
@@ -189,4 +189,4 @@ def main(args=None):
 
 
 if __name__ == '__main__':
-    main()
+    raise SystemExit(main())

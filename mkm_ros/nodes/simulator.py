@@ -314,8 +314,8 @@ class Simulator(Node):
 
 
 def main(args=None):
-    if P.help_requested('simulator', __doc__, args):
-        return 0
+    if (code := P.early_exit('simulator', __doc__, args)) is not None:
+        return code
     # own signal handling: a stop ends the spin, then the streaming thread finishes its run
     # (end event included) while the context is still valid, then rclpy shuts down
     stop = []
