@@ -152,6 +152,17 @@ def _safe_yaml(text: str, name: str) -> Any:
                     raise InputError(f'{name}: more than {MAX_ALIASES} YAML aliases (*name)')
             return super().compose_node(parent, index)
 
+        def construct_mapping(self, node, deep=False):
+            seen = {}  # a key given twice: PyYAML would keep the last one without a word
+            for key, _ in node.value:
+                if isinstance(key, yaml.ScalarNode) and key.value != '<<':
+                    where = seen.setdefault((key.tag, key.value), key.start_mark.line + 1)
+                    if where != key.start_mark.line + 1:
+                        raise InputError(f'{name}: line {key.start_mark.line + 1}: key '
+                                         f'{key.value!r} given again (first on line {where}): '
+                                         'keep one')
+            return super().construct_mapping(node, deep)
+
     try:
         doc = yaml.load(text, Loader=Loader)  # a SafeLoader: plain data types only
     except yaml.YAMLError as exc:

@@ -8,6 +8,7 @@ import numpy as np
 import pytest
 
 from mkm_ros.cli.main import main
+from mkm_ros.data.load import bundled_acd_path
 
 ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
 
@@ -157,6 +158,41 @@ def test_paper_table2_reproduces_the_force_scenario_check(tmp_path, capsys):
 # --- issue 8: the house format everywhere, valid input accepted, limits named ----------------
 
 @pytest.mark.parametrize('argv, words', [
+    (['study', '--seeds', '100000000000'], '--seeds: must be 1 to 10000'),
+    (['campaign', '--seeds', '100000000000'], '--seeds: must be 1 to 10000'),
+    (['study', '--scheduler', 'garbage', '--seeds', '1'], '--scheduler: cannot reach garbage'),
+    (['study', '--scheduler', 'tcp://[::1', '--seeds', '1'], '--scheduler: cannot reach'),
+    (['study', '--seeds', '1', '--ni', '0'], 'pso.iterations'),
+    (['study', '--seeds', '1', '--np', '-4'], 'pso.particles'),
+    (['study', '--seeds', '1', '--iw', 'nan'], 'pso.inertia'),
+    (['study', '--seeds', '1', '--first-seed', '-5'], 'pso.seed'),
+    (['diagnose', '--substeps', '100000000', '--particles', '2', '--iterations', '1'],
+     'substeps: 100000000 substeps of'),
+])
+def test_hostile_arguments_are_one_line_before_any_work(tmp_path, capsys, monkeypatch, argv,
+                                                        words):
+    monkeypatch.chdir(tmp_path)
+    if argv[0] == 'campaign':
+        argv = argv + ['--acd', str(bundled_acd_path())]
+    code, err = _run(capsys, argv + ['--out', str(tmp_path / 'out')] if argv[0] != 'diagnose'
+                     else argv + ['--quiet'])
+    errors = [line for line in err if line.startswith('mkm: error:')]  # info lines aside
+    assert code == 2 and len(errors) == 1 and words in errors[0], err
+    assert not any('Traceback' in line for line in err)
+    assert not list(tmp_path.rglob('*.*')), 'no output before the inputs are checked'
+
+
+def test_parameters_json_nested_too_deeply_is_one_line(tmp_path, capsys):
+    deep = tmp_path / 'deep.json'
+    deep.write_text('{"parameters": ' + '[' * 3000 + ']' * 3000 + '}')
+    code, err = _run(capsys, ['simulate', '--parameters', str(deep), '--csv',
+                              str(tmp_path / 'o.csv')])
+    errors = [line for line in err if line.startswith('mkm: error:')]
+    assert code == 2 and len(errors) == 1 and 'nested too deeply' in errors[0], err
+    assert not (tmp_path / 'o.csv').exists()
+
+
+@pytest.mark.parametrize('argv, words', [
     (['fit', '--particles', 'ten'], "--particles: invalid int value: 'ten' (see mkm fit --help)"),
     (['fit', '--bogus'], 'unrecognized arguments: --bogus'),
     (['fitt'], "invalid choice: 'fitt'"),
@@ -192,6 +228,10 @@ YAML_FAULTS = {
     'deep': ('[' * 3000 + ']' * 3000, 'nested too deeply'),
     'a value of a bad type': ('/**:\n  ros__parameters:\n    k1: [{a: 1}]\n', 'parameter k1 must'),
     'too large': ('#' * (2 << 20), 'larger than the limit of 1 MiB'),
+    'a key twice': ('/**:\n  ros__parameters:\n    k1: 1.0\n    k1: 2.0\n',
+                    "line 4: key 'k1' given again (first on line 3)"),
+    'a node twice': ('/**:\n  ros__parameters:\n    k1: 1.0\n/**:\n  ros__parameters:\n'
+                     '    k2: 2.0\n', "line 4: key '/**' given again (first on line 1)"),
 }
 
 

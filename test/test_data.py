@@ -313,7 +313,24 @@ def broken_cases():
         'mass zero': (csv_text(rows, meta='# impact_speed_mps: 15\n# test_mass_kg: 0\n'),
                       'test_mass_kg must be a positive number, got 0.0'),
         'deformation negative': (csv_text(negative), 'deformation_m is mostly negative'),
+        'speed twice': (csv_text(rows, meta='# impact_speed_mps: 15\n# impact_speed_mps: 99\n'),
+                        'line 3: metadata impact_speed_mps given again (first on line 2)'),
+        'mass twice': (csv_text(rows, meta='# impact_speed_mps: 15\n# test_mass_kg: 1500\n'
+                                           '# note: a\n# test_mass_kg: 1.5\n'),
+                       'line 5: metadata test_mass_kg given again (first on line 3)'),
+        **{f'cfc {bad}': (csv_text(rows, meta=f'# impact_speed_mps: 15\n# accel_cfc: {bad}\n'),
+                          f"metadata accel_cfc '{bad}' is not a CFC class of SAE J211")
+           for bad in ('inf', 'banana', '-60', '0', 'nan', '59.5', '1e300')},
+        'force cfc': (csv_text(rows, meta='# impact_speed_mps: 15\n# barrier_force_cfc: 100\n'),
+                      "metadata barrier_force_cfc '100' is not a CFC class"),
     }
+
+
+def test_metadata_the_reader_does_not_use_may_repeat(tmp_path):
+    rows = good_rows()
+    meta = '# impact_speed_mps: 15\n# note: first\n# note: second\n# accel_cfc: 60\n'
+    acd = read_acd_csv(write(tmp_path, csv_text(rows, meta=meta)))
+    assert acd.impact_speed_mps == 15.0 and acd.metadata['note'] == 'second'
 
 
 @pytest.mark.parametrize('case', list(broken_cases()))

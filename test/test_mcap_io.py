@@ -363,6 +363,16 @@ def test_recover_writes_a_new_file_atomically_and_never_over_its_input(tmp_path)
     assert sorted(p.name for p in tmp_path.iterdir()) == ['hard.mcap', 'in.mcap', 'out.mcap']
 
 
+@pytest.mark.parametrize('content', [b'', b'\x89MCA', b'time_s,accel_g\n0,1\n',
+                                     bytes(range(256))])
+def test_recover_refuses_a_file_that_is_not_mcap_and_writes_nothing(tmp_path, content):
+    path = tmp_path / 'in.mcap'
+    path.write_bytes(content)
+    with pytest.raises(InputError, match='not an MCAP file'):
+        recover(path, tmp_path / 'out.mcap')
+    assert sorted(p.name for p in tmp_path.iterdir()) == ['in.mcap']
+
+
 def test_a_chunk_reaches_the_os_once_its_oldest_message_is_max_delay_old(tmp_path):
     path = tmp_path / 'delay.mcap'
     rec = McapRecorder(path, max_delay_s=0.05)

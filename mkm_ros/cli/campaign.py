@@ -20,6 +20,8 @@ from mkm_ros.reporting.output import Outputs
 from mkm_ros.reporting.progress import info
 from mkm_ros.reporting.study import campaign_table, csv_text, markdown
 
+MAX_SEEDS = 10_000  # seeds a run asks for: each is a whole fit (a typo of 1e11 is no campaign)
+
 
 def add_engine_arguments(p) -> None:
     p.add_argument('--scheduler', metavar='ADDR', help='existing Dask scheduler '
@@ -57,8 +59,8 @@ def run_on_engine(args, label: str, tasks: list, what: str = '') -> list:
 
 
 def run(args) -> int:
-    if args.seeds < 1:
-        raise InputError(f'--seeds: must be >= 1 (got {args.seeds})')
+    if not 1 <= args.seeds <= MAX_SEEDS:
+        raise InputError(f'--seeds: must be 1 to {MAX_SEEDS} (got {args.seeds})')
     overrides = overrides_from_args(args)
     seeds = [None]
     if args.seeds > 1:

@@ -42,6 +42,8 @@ def _parameters(src: str, problem) -> np.ndarray:
     try:
         params = json.loads(text, parse_constant=_no_constant)['parameters']
         return np.array([check_kc(n, params[n]) for n in problem.names])
+    except RecursionError:
+        raise InputError(f'{src}: JSON nested too deeply to be the JSON of `mkm fit`') from None
     except (ValueError, KeyError, TypeError) as exc:
         if isinstance(exc, InputError):
             raise InputError(f'{src}: {exc}') from None

@@ -14,7 +14,7 @@ from __future__ import annotations
 import argparse
 from pathlib import Path
 
-from mkm_ros.cli.campaign import add_engine_arguments, run_on_engine
+from mkm_ros.cli.campaign import MAX_SEEDS, add_engine_arguments, run_on_engine
 from mkm_ros.cli.common import overrides_from_args
 from mkm_ros.config import default_config_path
 from mkm_ros.data.load import input_files
@@ -67,8 +67,8 @@ def add_arguments(p) -> None:
 def run(args) -> int:
     if args.config and args.both:
         raise InputError('--both: runs the two bundled scenarios; drop --config (or --both)')
-    if args.seeds < 1:
-        raise InputError(f'--seeds: must be >= 1 (got {args.seeds})')
+    if not 1 <= args.seeds <= MAX_SEEDS:
+        raise InputError(f'--seeds: must be 1 to {MAX_SEEDS} (got {args.seeds})')
     base = PAPER_BASE
     if args.base is not None:
         ni, n_p, iw = args.base if len(args.base) == 3 else (0.5, 0.5, 0)

@@ -31,6 +31,7 @@ import numpy as np
 from mkm_ros.data.signal import Signal
 from mkm_ros.errors import InputError
 from mkm_ros.files import DATA_LIMIT, read_text
+from mkm_ros.signals.cfc import CFC_CLASSES
 from mkm_ros.units import G0
 
 MIN_CONTACT_SAMPLES = 50
@@ -247,12 +248,34 @@ def _metadata_float(name: str, metadata: dict[str, str], key: str) -> float | No
         raise InputError(f'{name}: metadata {key} {metadata[key]!r} is not a number') from None
 
 
-def read_acd_csv(path) -> AcdData:
-    """Read and validate an ACD CSV file (format in the module docstring)."""
-    name = str(path)
-    text = read_text(path, 'crash data', DATA_LIMIT)  # a UTF-8 byte-order mark is dropped
+CFC_KEYS = ('accel_cfc', 'barrier_force_cfc', 'engine_accel_cfc', 'deformation_cfc')
 
+
+def _check_cfc(name: str, metadata: dict[str, str]) -> None:
+    """Check that each channel's CFC class in the metadata is one of SAE J211's.
+
+    The class sets the model's filter: a value that is none of them is refused.
+    """
+    for key in CFC_KEYS:
+        if key not in metadata:
+            continue
+        try:
+            ok = float(metadata[key]) in CFC_CLASSES
+        except ValueError:
+            ok = False
+        if not ok:
+            raise InputError(f'{name}: metadata {key} {metadata[key]!r} is not a CFC class of '
+                             f'SAE J211 ({", ".join(map(str, CFC_CLASSES))})')
+
+
+def _lines(name: str, text: str):
+    """Split the file: ({metadata key: value}, header, its line, data rows, their lines).
+
+    A key the reader uses (speed, mass, CFC classes) given twice is an InputError: which of
+    the two holds cannot be told.
+    """
     metadata: dict[str, str] = {}
+    seen: dict[str, int] = {}
     header, header_line, rows, line_numbers = None, 0, [], []
     for number, raw in enumerate(text.splitlines(), start=1):
         line = raw.strip()
@@ -260,14 +283,27 @@ def read_acd_csv(path) -> AcdData:
             continue
         if line.startswith('#'):
             key, colon, value = line[1:].partition(':')
-            if colon and key.strip() and ' ' not in key.strip():
-                metadata[key.strip()] = value.strip()
+            key = key.strip()
+            if colon and key and ' ' not in key:
+                if key in seen and key in (SPEED_KEY, MASS_KEY) + CFC_KEYS:
+                    raise InputError(f'{name}: line {number}: metadata {key} given again '
+                                     f'(first on line {seen[key]}): keep one')
+                metadata[key], seen[key] = value.strip(), number
             continue
         if header is None:
             header, header_line = [c.strip() for c in line.split(',')], number
         else:
             rows.append(line)
             line_numbers.append(number)
+    return metadata, header, header_line, rows, line_numbers
+
+
+def read_acd_csv(path) -> AcdData:
+    """Read and validate an ACD CSV file (format in the module docstring)."""
+    name = str(path)
+    text = read_text(path, 'crash data', DATA_LIMIT)  # a UTF-8 byte-order mark is dropped
+    metadata, header, header_line, rows, line_numbers = _lines(name, text)
+    _check_cfc(name, metadata)
     if header is None:
         raise InputError(f'{name}: file is empty (no header row, expected '
                          f'{TIME},{ACCEL_MPS2} or {TIME},{ACCEL_G})')
@@ -288,7 +324,8 @@ def read_acd_csv(path) -> AcdData:
     if np.any(steps <= 0.0):
         bad = int(np.flatnonzero(steps <= 0.0)[0]) + 1
         raise InputError(f"{name}: column '{TIME}' is not strictly increasing at line "
-                         f'{line_numbers[bad]} ({t[bad]!r} after {t[bad - 1]!r})')
+                         f'{line_numbers[bad]} ({float(t[bad]):g} after '
+                         f'{float(t[bad - 1]):g})')
     if ACCEL_G in columns:
         accel = table[:, columns[ACCEL_G]] * G0
     else:

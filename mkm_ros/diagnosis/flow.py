@@ -39,8 +39,8 @@ from mkm_ros.diagnosis.discovery import DiscoveredLaw, discover
 from mkm_ros.diagnosis.effects import library
 from mkm_ros.diagnosis.floor import measure_floor
 from mkm_ros.diagnosis.judge import AMBIGUOUS_BIC, compare, judge, verdict
-from mkm_ros.diagnosis.model import (DEFAULT_SUBSTEPS, ExtendedModel, body_curve, data_cfc,
-                                     simulate_models)
+from mkm_ros.diagnosis.model import (DEFAULT_SUBSTEPS, MAX_STEPS, ExtendedModel, body_curve,
+                                     data_cfc, simulate_models)
 from mkm_ros.diagnosis.refit import identifiability, refit, swarm_starts
 from mkm_ros.diagnosis.result import Candidate, DiagnosisResult
 from mkm_ros.diagnosis.scales import anchor_chain, probe_scales, too_short, uniform_chain
@@ -60,9 +60,7 @@ def run_diagnosis(problem, *, effects=None, substeps: int = DEFAULT_SUBSTEPS, ba
     ``problem`` lacks. baseline: a FitResult of ``problem`` to reuse instead of fitting.
     progress(stage, iteration, iterations) is called as the stages go.
     """
-    effects = tuple(library() if effects is None else effects)
-    if not effects:
-        raise InputError('effects: the library to diagnose with is empty')
+    effects = _checked(problem, effects, substeps)
     clock, start = {}, time.perf_counter()
     if baseline is None:
         baseline = fit(problem, progress=None if progress is None else
@@ -132,6 +130,22 @@ def run_diagnosis(problem, *, effects=None, substeps: int = DEFAULT_SUBSTEPS, ba
                            candidates=candidates, extended=chosen, status=status,
                            message=message, ambiguous=[c.name for c in ambiguous],
                            discovered=discovered, **context)
+
+
+def _checked(problem, effects, substeps: int) -> tuple:
+    """Return the effects to try, after the checks that come before any work.
+
+    InputError for no effects, or for substeps below 1 or beyond MAX_STEPS integrator steps a
+    run.
+    """
+    effects = tuple(library() if effects is None else effects)
+    if not effects:
+        raise InputError('effects: the library to diagnose with is empty')
+    if substeps < 1 or problem.scenario.n_samples * substeps > MAX_STEPS:
+        raise InputError(f'substeps: {substeps} substeps of {problem.scenario.n_samples} '
+                         f'samples; need >= 1 and at most {MAX_STEPS} integrator steps a run '
+                         f'(default {DEFAULT_SUBSTEPS})')
+    return effects
 
 
 def _identify(cands, clock: dict) -> None:

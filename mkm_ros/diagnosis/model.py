@@ -22,6 +22,7 @@ from mkm_ros.fitting.objective import model_cfc
 from mkm_ros.signals.cfc import filter_model_pulse
 
 DEFAULT_SUBSTEPS = 4  # stepping substeps: converged to ~0.5 m/s² for the library's laws
+MAX_STEPS = 200_000  # integrator steps (samples x substeps) of one run, as the simulator node's
 
 
 def data_cfc(problem) -> int | None:

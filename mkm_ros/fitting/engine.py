@@ -58,7 +58,8 @@ class Engine:
                 raise InputError('--workers: cannot size an existing cluster (given --scheduler)')
             try:
                 self.client = Client(scheduler, timeout='10s')
-            except (OSError, TimeoutError) as exc:
+            except (OSError, TimeoutError, ValueError, TypeError) as exc:  # unreachable, or
+                # not an address ('garbage', 'http://x:y', 'tcp://[::1')
                 raise InputError(f'--scheduler: cannot reach {scheduler} ({exc})') from None
             return
         n = n_workers if n_workers is not None else (os.cpu_count() or 1)

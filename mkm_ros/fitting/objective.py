@@ -74,7 +74,7 @@ def model_cfc(cfc_text, dt_s: float) -> int | None:
     """
     try:
         cfc = int(float(cfc_text)) if cfc_text not in (None, '') else None
-    except ValueError:
+    except (ValueError, OverflowError):  # the ACD readers refuse these; programmatic data
         return None
     if cfc not in CFC_CLASSES or 1.0 / dt_s < MIN_RATE_PER_3DB * MINUS_3DB_RATIO * cfc:
         return None

@@ -178,6 +178,9 @@ def plan_study(config, acd=None, seeds: Sequence[int] = range(1, 11),
             plan.runs.append((setting, seed))
             plan.tasks.append(FitTask(plan.config, plan.acd, over,
                                       f'{plan.scenario} {setting.label} seed {seed}'))
+    for task in (plan.tasks[i] for i in range(0, len(plan.tasks), len(seeds))):
+        task.settings()  # each setting's values (and the first seed) in range, before any work
+    plan.tasks[-1].settings()  # the last seed too
     return plan
 
 

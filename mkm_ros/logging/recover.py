@@ -16,6 +16,8 @@ from mkm_ros.logging.reader import one_line, open_regular
 from mkm_ros.logging.recorder import McapRecorder
 from mkm_ros.logging.rosbag2 import ROSBAG2_METADATA
 
+MCAP_MAGIC = b'\x89MCAP0\r\n'  # the first 8 bytes of every MCAP file (MCAP specification)
+
 
 @dataclass
 class RecoverResult:
@@ -102,6 +104,10 @@ def recover(path_in, path_out, *, compression: str = 'zstd') -> RecoverResult:
     temp = os.path.join(folder, f'.{name}.{secrets.token_hex(4)}.partial')
     status: list[str] = []
     with f:
+        if f.read(len(MCAP_MAGIC)) != MCAP_MAGIC:
+            raise InputError(f'{path_in}: not an MCAP file (it does not start with the MCAP '
+                             'magic bytes): nothing to recover')
+        f.seek(0)
         _check_output(path_in, path_out)
         try:
             out = McapRecorder(temp, compression=compression)
