@@ -19,11 +19,19 @@ part of the noise still can), and an outside run looks to the rules like a null.
 adds the score of the other runs (not absorbed; detectable) beside the strict one, which stays
 the headline.
 
+With ``--load-cells`` every case's record also carries the summed force of a load-cell wall
+(``barrier_force_N``, through the same acquisition chain, test/blind/acquire.py), as NHTSA
+full-frontal tests do; ``--set NAME=VALUE`` is passed to ``mkm diagnose`` (e.g.
+``--set objective.weights.barrier_force=1`` fits the load cells beside the body acceleration,
+which the diagnosis otherwise holds out).
+
     PYTHONPATH=. .venv/bin/python benchmarks/bench_blind.py [--seeds 1 2 3] [--cases a b]
+        [--load-cells] [--set NAME=VALUE ...]
 """
 from __future__ import annotations
 
 import argparse
+import dataclasses
 import json
 import statistics
 import sys
@@ -63,7 +71,7 @@ def verdict(result: dict | None) -> str:
     return ' '.join([result['status']] + list(result.get('identified_effects') or []))
 
 
-def perturbed(case, seed: int, csv: Path, folder: Path, said: str) -> list[str]:
+def perturbed(case, seed: int, csv: Path, folder: Path, said: str, more=()) -> list[str]:
     """Re-diagnose with v0, the mass or the PSO seed changed; the variants whose verdict differs.
 
     Issue 10: perturbing v0 or the mass by 0.1 % or changing the seed must not change the
@@ -71,23 +79,27 @@ def perturbed(case, seed: int, csv: Path, folder: Path, said: str) -> list[str]:
     """
     flips = []
     for label, tag, path, extra in acquire.perturbations(csv, folder):
-        got = verdict(diagnose(path, folder / f'{case.name}_{seed}_{tag}.json', extra)[0])
+        got = verdict(diagnose(path, folder / f'{case.name}_{seed}_{tag}.json',
+                               [*more, *extra])[0])
         if got != said:
             flips.append(f'{label}: {got}')
     return flips
 
 
-def run_case(case, seed: int, folder: Path, perturb: bool = False) -> dict:
-    """Generate, diagnose and score one case; {right, said, gen_s, diag_s, ...}."""
+def run_case(case, seed: int, folder: Path, perturb: bool = False, extra=()) -> dict:
+    """Generate, diagnose and score one case; {right, said, gen_s, diag_s, ...}.
+
+    extra: more ``mkm diagnose`` arguments.
+    """
     csv, out = folder / f'{case.name}_{seed}.csv', folder / f'{case.name}_{seed}.json'
     t0 = time.perf_counter()
     made = cases.generate(case, seed, csv)
     built, rec = made['built'], made['record']
     t1 = time.perf_counter()
-    result, code = diagnose(csv, out)
+    result, code = diagnose(csv, out, extra)
     t2 = time.perf_counter()
     right, said = score.judge(case, built.tolerances, result, code)
-    flips = perturbed(case, seed, csv, folder, verdict(result)) if perturb else None
+    flips = perturbed(case, seed, csv, folder, verdict(result), extra) if perturb else None
     error = None if result is None else result['baseline']['error']
     noise = float(np.sqrt(np.mean(rec['noise_mps2'][rec['t_s'] >= 0.0] ** 2)))
     n_eff = None if result is None else (result.get('residual_before') or {}).get('n_eff')
@@ -147,15 +159,21 @@ def main() -> int:
     ap.add_argument('--perturb', action='store_true',
                     help='also diagnose each case with v0 +0.1 %%, the mass -0.1 %% and PSO '
                          'seed 2 and report every verdict that changes (4x the time)')
+    ap.add_argument('--load-cells', action='store_true',
+                    help="every record also carries a load-cell wall's barrier_force_N")
+    ap.add_argument('--set', action='append', default=[], metavar='NAME=VALUE',
+                    help='passed to mkm diagnose (repeatable)')
     args = ap.parse_args()
-    chosen = [c for c in cases.CASES if not args.cases or c.name in args.cases]
+    chosen = [dataclasses.replace(c, with_force=args.load_cells) for c in cases.CASES
+              if not args.cases or c.name in args.cases]
+    extra = [a for pair in args.set for a in ('--set', pair)]
     rows = {}
     with tempfile.TemporaryDirectory(prefix='mkm-blind-') as tmp:
         folder = Path(args.keep or tmp)
         folder.mkdir(parents=True, exist_ok=True)
         for seed in args.seeds:
             for case in chosen:
-                rows[case.name, seed] = r = run_case(case, seed, folder, args.perturb)
+                rows[case.name, seed] = r = run_case(case, seed, folder, args.perturb, extra)
                 ratio = ('' if r['error'] is None
                          else f'; before/noise {r["error"] / r["noise"]:.2f}')
                 print(f'seed {seed} {case.name:<22} {"ok " if r["right"] else "BAD"} '

@@ -1,6 +1,7 @@
 """Checks of the blind generator itself (test/blind): its physics balances, its acquisition
 delivers what a case asks for, and it shares nothing with mkm_ros."""
 import ast
+import dataclasses
 from pathlib import Path
 
 import numpy as np
@@ -123,3 +124,31 @@ def test_the_short_record_ends_with_its_pulse_and_the_tear_happens_mid_pulse(tmp
     tear = cases.generate(by_name('tearing_mount_5m'), 1, tmp_path / 't.csv')
     when = tear['truth']['detached_s'][0]
     assert 0.010 < when < 2.0 * tear['built'].facts['quarter_s']
+
+
+@pytest.mark.parametrize('name', ['plateau_5m', 'trigger_early_5m'])
+def test_a_load_cell_wall_adds_its_force_and_leaves_the_acceleration_as_it_was(name, tmp_path):
+    case = by_name(name)
+    cases.generate(case, 2, tmp_path / 'a.csv')
+    walled = cases.generate(dataclasses.replace(case, with_force=True), 2, tmp_path / 'b.csv')
+    _, head_a, cols_a = read_csv(tmp_path / 'a.csv')
+    _, head_b, cols_b = read_csv(tmp_path / 'b.csv')
+    assert head_b == head_a + ['barrier_force_N'] and np.array_equal(cols_a, cols_b[:-1])
+    force, t = -cols_b[-1], cols_b[0]  # SAE X on the car: the wall pushes it rearwards
+    truth_run = walled['truth']
+    # the filters keep the impulse (the wall's impulse is the car's change of momentum) up to
+    # the bias taken off on the noisy pre-trigger mean: 2.7 % at plateau_5m, seed 2
+    delay = walled['built'].acq.delay_s
+    impulse = np.sum(0.5 * (force[1:] + force[:-1]) * np.diff(t))
+    within = truth_run['t_s'] <= t[-1] - delay  # the record's span
+    assert impulse == pytest.approx(np.trapezoid(truth_run['wall_N'][within],
+                                                 truth_run['t_s'][within]), rel=0.05)
+    peak = force.max()
+    # a wall only pushes: what goes below 0 is noise and the zero-phase channel filter's
+    # ringing around the truth's contact spike (its wall damper meets the car at v0), which
+    # the filter also smears a few ms before contact
+    quiet = force[t < delay - 0.010]  # before contact: the channel's noise (1 % of its peak)
+    assert force.min() > -0.08 * peak and np.sqrt(np.mean(quiet ** 2)) < 0.02 * peak
+    # the sum rises with the body's deceleration (the wall carries what stops the car)
+    rise = lambda x: t[np.argmax(x > 0.5 * x.max())]  # noqa: E731
+    assert abs(rise(force) - rise(-cols_b[1])) < 0.02

@@ -17,6 +17,8 @@ from scipy import signal
 
 STANDARD_GRAVITY = 9.80665  # m/s² per g, to write an accel_g column
 OVERSAMPLE = 8  # the analog side runs on a grid 8x finer than the ADC
+FORCE_ADC_STEP_N = 200.0  # a load-cell wall's summed channel: 0.2 kN steps
+FORCE_NOISE_SHARE = 0.01  # its noise after the channel filter, a share of its peak
 
 
 @dataclass
@@ -39,6 +41,7 @@ class Acquisition:
     bias_mps2: float = 0.0
     accel_in_g: bool = False
     with_crush: bool = False
+    with_force: bool = False  # a load-cell wall: the summed barrier force, its own channel
 
 
 def channel_filter(x: np.ndarray, rate_hz: float, corner_hz: float) -> np.ndarray:
@@ -59,12 +62,25 @@ def fine_dt(acq: Acquisition) -> float:
 
 
 def deliver(t_true: np.ndarray, a_true: np.ndarray, acq: Acquisition,
-            rng: np.random.Generator) -> dict:
+            rng: np.random.Generator, force_N: np.ndarray | None = None) -> dict:
     """Deliver the record of a truth on the fine grid (t_true from 0 at contact).
 
     Returns {t_s, accel_mps2 (delivered), clean_mps2 (the same chain without noise and ADC),
-    noise_mps2 (their difference), contact_s}.
+    noise_mps2 (their difference), contact_s}; with the wall's force on the car (N, >= 0
+    rearwards, on t_true) also force_N: that channel through the same chain (its own noise,
+    FORCE_NOISE_SHARE of its peak, and ADC, FORCE_ADC_STEP_N).
     """
+    rec = _channel(t_true, a_true, acq, rng, acq.noise_share,
+                   acq.adc_step_g * STANDARD_GRAVITY, acq.bias_mps2)
+    if force_N is not None:
+        rec['force_N'] = _channel(t_true, force_N, acq, rng, FORCE_NOISE_SHARE,
+                                  FORCE_ADC_STEP_N, 0.0)['accel_mps2']
+    return rec
+
+
+def _channel(t_true, a_true, acq: Acquisition, rng, noise_share: float, step: float,
+             bias: float) -> dict:
+    """One channel of ``deliver``: the truth's signal as the lab records it."""
     fine = acq.rate_hz * OVERSAMPLE
     dt = 1.0 / fine
     # record time on the fine grid, the ADC's samples at whole multiples of 1/rate; 50 ms of
@@ -82,9 +98,8 @@ def deliver(t_true: np.ndarray, a_true: np.ndarray, acq: Acquisition,
     clean_out = channel_filter(clean, acq.rate_hz, acq.corner_hz)
     shaped = channel_filter(noise, acq.rate_hz, acq.corner_hz)
     peak = float(np.max(np.abs(clean_out[keep])))
-    scale = acq.noise_share * peak / float(np.std(shaped[keep]))
-    step = acq.adc_step_g * STANDARD_GRAVITY
-    adc = np.round((clean + scale * noise + acq.bias_mps2) / step) * step
+    scale = noise_share * peak / float(np.std(shaped[keep]))
+    adc = np.round((clean + scale * noise + bias) / step) * step
     adc = adc - np.mean(adc[keep & (ts < 0)])  # the bias, from the pre-trigger record
     out = channel_filter(adc, acq.rate_hz, acq.corner_hz)
     return {'t_s': ts[keep], 'accel_mps2': out[keep], 'clean_mps2': clean_out[keep],
@@ -116,11 +131,16 @@ def write_csv(path, rec: dict, acq: Acquisition, v0: float, mass_kg: float,
              '# accel_cfc: 60']
     cols = ['time_s', 'accel_g' if acq.accel_in_g else 'accel_mps2']
     data = [t, a / STANDARD_GRAVITY if acq.accel_in_g else a]
+    fmt = ['{:.6f}', '{:.5f}' if acq.accel_in_g else '{:.4f}']
     if acq.with_crush:
         cols.append('deformation_m')
         data.append(np.maximum(crush_from_accel(t, a, v0), 0.0))
+        fmt.append('{:.6f}')
+    if acq.with_force:  # SAE X on the car: the wall pushes it rearwards, a negative force
+        cols.append('barrier_force_N')
+        data.append(-rec['force_N'])
+        fmt.append('{:.1f}')
     lines.append(','.join(cols))
-    fmt = ['{:.6f}', '{:.5f}' if acq.accel_in_g else '{:.4f}', '{:.6f}']
     for row in zip(*data):
         lines.append(','.join(f.format(v) for f, v in zip(fmt, row)))
     with open(path, 'w', encoding='utf-8') as f:

@@ -37,6 +37,7 @@ class Case:
     allowed: tuple = ()  # names an 'outside' case may be explained or discovered with
     accel_in_g: bool = False
     with_crush: bool = False
+    with_force: bool = False  # the record carries a load-cell wall's barrier_force_N
 
 
 CASES = (
@@ -204,7 +205,8 @@ def build(case: Case, seed: int) -> Built:
     acq = acquire.Acquisition(case.rate_hz, case.pre_s, 3.0 * quarter + 0.08, case.noise_share,
                               corner_hz=float(rng.uniform(110.0, 135.0)),
                               bias_mps2=float(rng.uniform(-2.0, 2.0)),
-                              accel_in_g=case.accel_in_g, with_crush=case.with_crush)
+                              accel_in_g=case.accel_in_g, with_crush=case.with_crush,
+                              with_force=case.with_force)
     facts, tol = _effect(case, veh, acq, quarter, rng)
     facts['quarter_s'] = quarter
     return Built(case, veh, acq, facts, tol)
@@ -220,7 +222,8 @@ def generate(case: Case, seed: int, path) -> dict:
         a = np.abs(run['accel_mps2'])
         last = np.flatnonzero(a >= 0.2 * a.max())[-1]
         b.acq.post_s = float(run['t_s'][last])
-    rec = acquire.deliver(run['t_s'], run['accel_mps2'], b.acq, rng)
+    rec = acquire.deliver(run['t_s'], run['accel_mps2'], b.acq, rng,
+                          run['wall_N'] if b.acq.with_force else None)
     acquire.write_csv(path, rec, b.acq, case.v0_mps, b.vehicle.total_kg,
                       f'blind case {case.name}, seed {seed}')
     return {'built': b, 'truth': run, 'record': rec}
