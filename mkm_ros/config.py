@@ -152,16 +152,19 @@ def _safe_yaml(text: str, name: str) -> Any:
                     raise InputError(f'{name}: more than {MAX_ALIASES} YAML aliases (*name)')
             return super().compose_node(parent, index)
 
-        def construct_mapping(self, node, deep=False):
-            seen = {}  # a key given twice: PyYAML would keep the last one without a word
+        def compose_mapping_node(self, anchor):
+            # a key given twice: PyYAML keeps the last one without a word. Checked as written,
+            # before merges (<<) copy keys in: a key overriding a merged one is no repeat
+            node = super().compose_mapping_node(anchor)
+            seen = {}
             for key, _ in node.value:
                 if isinstance(key, yaml.ScalarNode) and key.value != '<<':
-                    where = seen.setdefault((key.tag, key.value), key.start_mark.line + 1)
-                    if where != key.start_mark.line + 1:
-                        raise InputError(f'{name}: line {key.start_mark.line + 1}: key '
-                                         f'{key.value!r} given again (first on line {where}): '
-                                         'keep one')
-            return super().construct_mapping(node, deep)
+                    line = key.start_mark.line + 1
+                    if (key.tag, key.value) in seen:
+                        raise InputError(f'{name}: line {line}: key {key.value!r} given again '
+                                         f'(first on line {seen[key.tag, key.value]}): keep one')
+                    seen[key.tag, key.value] = line
+            return node
 
     try:
         doc = yaml.load(text, Loader=Loader)  # a SafeLoader: plain data types only

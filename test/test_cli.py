@@ -232,7 +232,22 @@ YAML_FAULTS = {
                     "line 4: key 'k1' given again (first on line 3)"),
     'a node twice': ('/**:\n  ros__parameters:\n    k1: 1.0\n/**:\n  ros__parameters:\n'
                      '    k2: 2.0\n', "line 4: key '/**' given again (first on line 1)"),
+    'a key twice on one line': ('/**:\n  ros__parameters:\n    pso: {particles: 4, particles: 5}'
+                                '\n', "line 3: key 'particles' given again (first on line 3)"),
 }
+
+
+def test_a_key_overriding_a_merged_one_is_no_repeat(tmp_path, capsys):
+    # YAML merge keys (<<): a mapping may override what it merges, also when it is itself
+    # merged elsewhere (PyYAML then copies the merged keys into it)
+    cfg = tmp_path / 'c.yaml'
+    cfg.write_text('/**:\n  ros__parameters:\n    pso: &pso\n      <<: {particles: 40, '
+                   'iterations: 80}\n      particles: 4\n      iterations: 2\n'
+                   'quick:\n  <<: *pso\n')
+    out = tmp_path / 'f.json'
+    code, err = _run(capsys, ['fit', '--config', str(cfg), '--quiet', '--json', str(out)])
+    assert code == 0, err
+    assert json.loads(out.read_text())['pso']['particles'] == 4
 
 
 @pytest.mark.parametrize('case', sorted(YAML_FAULTS))

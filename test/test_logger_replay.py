@@ -317,8 +317,11 @@ def test_help_prints_usage_and_starts_no_node(module, tmp_path):
 
 
 @pytest.mark.parametrize('module', ['simulator', 'logger', 'optimizer', 'replay'])
-@pytest.mark.parametrize('ros_args', [['-p'], ['-p', 'k1'], ['--params-file'], ['-r', 'a']])
+@pytest.mark.parametrize('ros_args', [['-p'], ['-p', 'k1'], ['--params-file'], ['-r', 'a'],
+                                      ['--bogus'], ['-p', 'k1:=1.0', '--help'],
+                                      ['--params-file', 'bad.yaml']])
 def test_unparsable_ros_arguments_are_one_error_line_and_exit_2(module, ros_args, tmp_path):
+    (tmp_path / 'bad.yaml').write_text('a: [\n')  # rcl's parser: an error of several lines
     done = subprocess.run([sys.executable, '-m', f'mkm_ros.nodes.{module}', '--ros-args',
                            *ros_args], env=rosutil.ros_env(), cwd=tmp_path,
                           capture_output=True, text=True, timeout=60)

@@ -324,8 +324,7 @@ def read_acd_csv(path) -> AcdData:
     if np.any(steps <= 0.0):
         bad = int(np.flatnonzero(steps <= 0.0)[0]) + 1
         raise InputError(f"{name}: column '{TIME}' is not strictly increasing at line "
-                         f'{line_numbers[bad]} ({float(t[bad]):g} after '
-                         f'{float(t[bad - 1]):g})')
+                         f'{line_numbers[bad]} ({float(t[bad])} after {float(t[bad - 1])})')
     if ACCEL_G in columns:
         accel = table[:, columns[ACCEL_G]] * G0
     else:

@@ -7,8 +7,8 @@ diagnosis.model), ``DEFAULT_SUBSTEPS`` and ``data_cfc``.
 """
 from mkm_ros.diagnosis.effects import get, library
 from mkm_ros.diagnosis.flow import run_diagnosis
-from mkm_ros.diagnosis.model import DEFAULT_SUBSTEPS, ExtendedModel, data_cfc
+from mkm_ros.diagnosis.model import DEFAULT_SUBSTEPS, ExtendedModel, check_substeps, data_cfc
 from mkm_ros.diagnosis.result import DiagnosisResult
 
 __all__ = ['run_diagnosis', 'library', 'get', 'ExtendedModel', 'DEFAULT_SUBSTEPS', 'data_cfc',
-           'DiagnosisResult']
+           'DiagnosisResult', 'check_substeps']

@@ -39,8 +39,8 @@ from mkm_ros.diagnosis.discovery import DiscoveredLaw, discover
 from mkm_ros.diagnosis.effects import library
 from mkm_ros.diagnosis.floor import measure_floor
 from mkm_ros.diagnosis.judge import AMBIGUOUS_BIC, compare, judge, verdict
-from mkm_ros.diagnosis.model import (DEFAULT_SUBSTEPS, MAX_STEPS, ExtendedModel, body_curve,
-                                     data_cfc, simulate_models)
+from mkm_ros.diagnosis.model import (DEFAULT_SUBSTEPS, ExtendedModel, body_curve,
+                                     check_substeps, data_cfc, simulate_models)
 from mkm_ros.diagnosis.refit import identifiability, refit, swarm_starts
 from mkm_ros.diagnosis.result import Candidate, DiagnosisResult
 from mkm_ros.diagnosis.scales import anchor_chain, probe_scales, too_short, uniform_chain
@@ -141,10 +141,7 @@ def _checked(problem, effects, substeps: int) -> tuple:
     effects = tuple(library() if effects is None else effects)
     if not effects:
         raise InputError('effects: the library to diagnose with is empty')
-    if substeps < 1 or problem.scenario.n_samples * substeps > MAX_STEPS:
-        raise InputError(f'substeps: {substeps} substeps of {problem.scenario.n_samples} '
-                         f'samples; need >= 1 and at most {MAX_STEPS} integrator steps a run '
-                         f'(default {DEFAULT_SUBSTEPS})')
+    check_substeps(problem, substeps)
     return effects
 
 

@@ -25,6 +25,14 @@ DEFAULT_SUBSTEPS = 4  # stepping substeps: converged to ~0.5 m/s² for the libra
 MAX_STEPS = 200_000  # integrator steps (samples x substeps) of one run, as the simulator node's
 
 
+def check_substeps(problem, substeps: int, name: str = 'substeps') -> None:
+    """Refuse substeps below 1 or beyond MAX_STEPS integrator steps a run (before any work)."""
+    if substeps < 1 or problem.scenario.n_samples * substeps > MAX_STEPS:
+        raise InputError(f'{name}: {substeps} substeps of {problem.scenario.n_samples} '
+                         f'samples; need >= 1 and at most {MAX_STEPS} integrator steps a run '
+                         f'(default {DEFAULT_SUBSTEPS})')
+
+
 def data_cfc(problem) -> int | None:
     """Return the CFC class the ACD acceleration was filtered with, if usable.
 

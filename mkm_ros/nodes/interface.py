@@ -14,6 +14,7 @@ from mkm_ros.errors import InputError
 
 # rcl's errors (an invalid ROS argument, a context shut down under a call): one base class
 RCLError = _rclpy.RCLError
+UnknownROSArgsError = _rclpy.UnknownROSArgsError  # an argument under --ros-args rcl lacks
 
 # simulator (node name 'simulator' by default)
 MASS_STATES = '~/mass_states'  # sensor_msgs/msg/JointState: name=mass names, position x [m],

@@ -408,7 +408,7 @@ def main(args=None):
         return code
     # our own handlers only set a flag: the spin loop stops between callbacks, never inside a
     # file write, then drains what was received and finalises the files
-    rclpy.init(args=args, signal_handler_options=SignalHandlerOptions.NO)
+    P.ros_init('logger', args, signal_handler_options=SignalHandlerOptions.NO)
     stop = []
     for sig in (signal.SIGINT, signal.SIGTERM):
         signal.signal(sig, lambda *_: stop.append(True))

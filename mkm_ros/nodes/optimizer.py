@@ -37,7 +37,7 @@ from std_srvs.srv import Trigger
 
 from mkm_ros.config import SCHEMA, load_settings
 from mkm_ros.data.load import input_files, load_acd
-from mkm_ros.diagnosis import DEFAULT_SUBSTEPS
+from mkm_ros.diagnosis import DEFAULT_SUBSTEPS, check_substeps
 from mkm_ros.errors import InputError
 from mkm_ros.fitting.fit import FitResult, evaluate, identify_fit, polish_result
 from mkm_ros.fitting.problem import build_problem
@@ -79,6 +79,8 @@ class Optimizer(Node):
         self._check_diagnosis_outputs()
         self.settings = load_settings(None, values)
         self.problem = build_problem(self.settings, load_acd(values['acd'] or None))
+        if self.diagnose:  # before the fit: a diagnosis it could not run is known now
+            check_substeps(self.problem, self.diagnosis_substeps, 'diagnosis_substeps')
         shared = {n: values[n] for n in schema_names()}  # must match on every simulator
         self.loop = SingleThreadedExecutor(context=self.context)
         self.loop.add_node(self)
@@ -136,8 +138,6 @@ class Optimizer(Node):
             check_output(self.result_json, self.inputs, 'result_json')
         if not self.diagnose:
             return
-        if self.diagnosis_substeps < 1:
-            raise InputError(f'diagnosis_substeps: must be >= 1 (got {self.diagnosis_substeps})')
         if self.diagnosis_json:
             check_output(self.diagnosis_json, self.inputs, 'diagnosis_json')
         if self.diagnosis_report:
@@ -353,7 +353,7 @@ def main(args=None):
     log = rclpy.logging.get_logger('optimizer')
     published = False
     try:
-        with rclpy.init(args=args):
+        with P.ros_init('optimizer', args):
             node = None
             try:
                 node = Optimizer()

@@ -22,7 +22,7 @@ from rcl_interfaces.msg import FloatingPointRange, IntegerRange, ParameterDescri
 from rclpy.parameter import Parameter
 from rclpy.utilities import remove_ros_args
 
-from mkm_ros.nodes.interface import RCLError
+from mkm_ros.nodes.interface import RCLError, UnknownROSArgsError
 
 T = Parameter.Type
 
@@ -164,15 +164,14 @@ def early_exit(executable: str, doc: str, args=None, usage: str = '') -> int | N
     0 when -h or --help is among its non-ROS arguments: ``ros2 run mkm_ros <executable>
     --help`` prints a usage line and the node module's docstring (what it does, its
     parameters). 2 when rcl cannot parse its ROS arguments (``--ros-args -p`` without a rule,
-    ``--params-file`` without a file, ...): one error line on stderr, as for any bad input.
+    ``--params-file`` without a file, an unknown flag after --ros-args, ...): one error line on
+    stderr, as for any bad input (``ros_init`` catches what rcl finds only at init).
     """
-    usage = usage or (f'usage: ros2 run mkm_ros {executable} [--ros-args [-p NAME:=VALUE] '
-                      '[--params-file FILE] [-r FROM:=TO]]')
+    usage = _usage(executable, usage)
     try:
         argv = remove_ros_args(args if args is not None else sys.argv)[1:]
-    except RCLError as exc:  # rcl's message, without its C source locations
-        message = str(exc).split(', at /')[0]
-        print(f'{executable}: invalid ROS arguments: {message} ({usage})', file=sys.stderr)
+    except (RCLError, UnknownROSArgsError) as exc:
+        _bad_ros_arguments(executable, exc, usage)
         return 2
     if '-h' not in argv and '--help' not in argv:
         return None
@@ -180,3 +179,31 @@ def early_exit(executable: str, doc: str, args=None, usage: str = '') -> int | N
     print()
     print(doc.strip())
     return 0
+
+
+def _usage(executable: str, usage: str = '') -> str:
+    return usage or (f'usage: ros2 run mkm_ros {executable} [--ros-args [-p NAME:=VALUE] '
+                     '[--params-file FILE] [-r FROM:=TO]]')
+
+
+def _bad_ros_arguments(executable: str, exc: Exception, usage: str) -> None:
+    """Print rcl's complaint on one line: its first line, without its C source locations."""
+    message = str(exc).strip().splitlines()[0].split(', at /')[0] if str(exc).strip() else \
+        type(exc).__name__
+    if isinstance(exc, UnknownROSArgsError):  # its text is the list of them
+        message = f'unknown ROS arguments {message} (--help goes before --ros-args)'
+    print(f'{executable}: invalid ROS arguments: {message} ({usage})', file=sys.stderr)
+
+
+def ros_init(executable: str, args=None, usage: str = '', **options):
+    """Return ``rclpy.init(args=args, **options)``; on arguments rcl refuses, one line and exit 2.
+
+    rcl parses some of them only here: an unknown flag under --ros-args (``--help`` after
+    ``--ros-args`` is one), a --params-file it cannot parse.
+    """
+    import rclpy
+    try:
+        return rclpy.init(args=args, **options)
+    except (RCLError, UnknownROSArgsError) as exc:
+        _bad_ros_arguments(executable, exc, _usage(executable, usage))
+        raise SystemExit(2) from None

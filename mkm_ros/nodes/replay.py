@@ -152,7 +152,7 @@ def main(args=None):
     if (code := early_exit('replay', __doc__, args,
                            usage=f'{USAGE} (ros2 run mkm_ros replay ...)')) is not None:
         return code
-    rclpy.init(args=args)
+    P.ros_init('replay', args, usage=f'{USAGE} (ros2 run mkm_ros replay ...)')
     log = rclpy.logging.get_logger('replay')
     node, failed = None, False
     try:

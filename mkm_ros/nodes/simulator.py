@@ -319,7 +319,7 @@ def main(args=None):
     # own signal handling: a stop ends the spin, then the streaming thread finishes its run
     # (end event included) while the context is still valid, then rclpy shuts down
     stop = []
-    with rclpy.init(args=args, signal_handler_options=SignalHandlerOptions.NO):
+    with P.ros_init('simulator', args, signal_handler_options=SignalHandlerOptions.NO):
         for sig in (signal.SIGINT, signal.SIGTERM):
             signal.signal(sig, lambda *_: stop.append(True))
         try:
