@@ -132,8 +132,9 @@ def test_a_load_cell_wall_adds_its_force_and_leaves_the_acceleration_as_it_was(n
     cases.generate(case, 2, tmp_path / 'a.csv')
     walled = cases.generate(dataclasses.replace(case, with_force=True), 2, tmp_path / 'b.csv')
     _, head_a, cols_a = read_csv(tmp_path / 'a.csv')
-    _, head_b, cols_b = read_csv(tmp_path / 'b.csv')
+    meta_b, head_b, cols_b = read_csv(tmp_path / 'b.csv')
     assert head_b == head_a + ['barrier_force_N'] and np.array_equal(cols_a, cols_b[:-1])
+    assert meta_b['barrier_force_cfc'] == '60'
     force, t = -cols_b[-1], cols_b[0]  # SAE X on the car: the wall pushes it rearwards
     truth_run = walled['truth']
     # the filters keep the impulse (the wall's impulse is the car's change of momentum) up to

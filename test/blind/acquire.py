@@ -137,6 +137,7 @@ def write_csv(path, rec: dict, acq: Acquisition, v0: float, mass_kg: float,
         data.append(np.maximum(crush_from_accel(t, a, v0), 0.0))
         fmt.append('{:.6f}')
     if acq.with_force:  # SAE X on the car: the wall pushes it rearwards, a negative force
+        lines.append('# barrier_force_cfc: 60')  # stated as the accelerometer's class
         cols.append('barrier_force_N')
         data.append(-rec['force_N'])
         fmt.append('{:.1f}')
