@@ -331,6 +331,16 @@ def test_unparsable_ros_arguments_are_one_error_line_and_exit_2(module, ros_args
     assert not done.stdout and not list(tmp_path.rglob('*.mcap'))
 
 
+@pytest.mark.parametrize('module', ['simulator', 'logger', 'optimizer', 'replay'])
+def test_a_ros_start_up_error_is_one_line_and_exit_1(module, tmp_path):
+    env = dict(rosutil.ros_env(), ROS_DOMAIN_ID='banana')  # rcl_init refuses it
+    done = subprocess.run([sys.executable, '-m', f'mkm_ros.nodes.{module}', 'x.mcap'], env=env,
+                          cwd=tmp_path, capture_output=True, text=True, timeout=60)
+    err = done.stderr.strip().splitlines()
+    assert done.returncode == 1 and len(err) == 1, done.stdout + done.stderr
+    assert err[0].startswith(f'{module}: cannot start ROS:') and 'ROS_DOMAIN_ID' in err[0]
+
+
 def test_a_remapped_topic_is_recorded_and_routed_under_its_own_name(ros, tmp_path):
     # -r /simulator/mass_states:=/rig/states: rcl remaps the subscription; the samples are
     # recorded under the logger's name for them, beside their run's events, as readers expect

@@ -171,8 +171,7 @@ def early_exit(executable: str, doc: str, args=None, usage: str = '') -> int | N
     try:
         argv = remove_ros_args(args if args is not None else sys.argv)[1:]
     except (RCLError, UnknownROSArgsError) as exc:
-        _bad_ros_arguments(executable, exc, usage)
-        return 2
+        return _bad_ros_arguments(executable, exc, usage)
     if '-h' not in argv and '--help' not in argv:
         return None
     print(usage)
@@ -186,17 +185,25 @@ def _usage(executable: str, usage: str = '') -> str:
                      '[--params-file FILE] [-r FROM:=TO]]')
 
 
-def _bad_ros_arguments(executable: str, exc: Exception, usage: str) -> None:
-    """Print rcl's complaint on one line: its first line, without its C source locations."""
+def _bad_ros_arguments(executable: str, exc: Exception, usage: str) -> int:
+    """Print rcl's complaint on one line: its first line, without its C source locations.
+
+    Only an argument rcl could not parse is called one (exit status 2); anything else
+    rcl_init refuses (e.g. ROS_DOMAIN_ID=banana) is a ROS start-up error (1).
+    """
     message = str(exc).strip().splitlines()[0].split(', at /')[0] if str(exc).strip() else \
         type(exc).__name__
     if isinstance(exc, UnknownROSArgsError):  # its text is the list of them
         message = f'unknown ROS arguments {message} (--help goes before --ros-args)'
+    elif not message.startswith('Failed to parse ROS arguments'):
+        print(f'{executable}: cannot start ROS: {message}', file=sys.stderr)
+        return 1
     print(f'{executable}: invalid ROS arguments: {message} ({usage})', file=sys.stderr)
+    return 2
 
 
 def ros_init(executable: str, args=None, usage: str = '', **options):
-    """Return ``rclpy.init(args=args, **options)``; on arguments rcl refuses, one line and exit 2.
+    """Return ``rclpy.init(args=args, **options)``; what rcl refuses is one line and an exit.
 
     rcl parses some of them only here: an unknown flag under --ros-args (``--help`` after
     ``--ros-args`` is one), a --params-file it cannot parse.
@@ -205,5 +212,4 @@ def ros_init(executable: str, args=None, usage: str = '', **options):
     try:
         return rclpy.init(args=args, **options)
     except (RCLError, UnknownROSArgsError) as exc:
-        _bad_ros_arguments(executable, exc, _usage(executable, usage))
-        raise SystemExit(2) from None
+        raise SystemExit(_bad_ros_arguments(executable, exc, _usage(executable, usage))) from None
