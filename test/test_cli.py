@@ -182,6 +182,22 @@ def test_hostile_arguments_are_one_line_before_any_work(tmp_path, capsys, monkey
     assert not list(tmp_path.rglob('*.*')), 'no output before the inputs are checked'
 
 
+@pytest.mark.parametrize('argv, option', [
+    (['fit', '--json', ''], '--json'), (['fit', '--acd', ''], '--acd'),
+    (['fit', '--config', ''], '--config'), (['simulate', '--csv', ''], '--csv'),
+    (['diagnose', '--report', ''], '--report'), (['compare', ''], 'RUN.mcap'),
+    (['recover', 'in.mcap', ''], 'OUT.mcap'), (['study', '--out', ''], '--out'),
+])
+def test_an_empty_file_name_is_refused_not_defaulted(tmp_path, capsys, monkeypatch, argv,
+                                                     option):
+    # an unset shell variable ("--json $OUT"): the run must not go on with a default
+    monkeypatch.chdir(tmp_path)
+    code, err = _run(capsys, argv)
+    assert code == 2 and err == [f'mkm: error: {option}: empty file name; give one, or leave '
+                                 'the option out for its default'], err
+    assert not list(tmp_path.iterdir())
+
+
 def test_parameters_json_nested_too_deeply_is_one_line(tmp_path, capsys):
     deep = tmp_path / 'deep.json'
     deep.write_text('{"parameters": ' + '[' * 3000 + ']' * 3000 + '}')

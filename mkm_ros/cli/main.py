@@ -62,6 +62,7 @@ def main(argv: list[str] | None = None) -> int:
     warnings.showwarning = _warning_line
     try:
         args = build_parser(verb if verb in VERBS else None).parse_args(argv)
+        _no_empty_paths(args, verb)
         return int(args.run(args) or 0)
     except InputError as exc:
         print(f'mkm: error: {_one_line(exc)}', file=sys.stderr)
@@ -76,6 +77,22 @@ def main(argv: list[str] | None = None) -> int:
     except KeyboardInterrupt:
         print('mkm: interrupted', file=sys.stderr)
         return 130
+
+
+PATH_OPTIONS = ('acd', 'config', 'csv', 'json', 'out', 'plots', 'report', 'parameters',
+                'mcap')
+
+
+POSITIONAL = {'compare': {'mcap': 'RUN.mcap'}, 'recover': {'mcap': 'IN.mcap', 'out': 'OUT.mcap'}}
+
+
+def _no_empty_paths(args, verb: str | None) -> None:
+    """Refuse an empty file or folder name (an unset shell variable): no silent default."""
+    for dest in PATH_OPTIONS:
+        if getattr(args, dest, None) == '':
+            option = POSITIONAL.get(verb, {}).get(dest, f'--{dest}')
+            raise InputError(f'{option}: empty file name; give one, or leave the option out '
+                             'for its default')
 
 
 def _one_line(exc: Exception) -> str:
