@@ -48,7 +48,6 @@ from mkm_ros.logging.routing import Decision, Role, Route, Router, parse_json
 from mkm_ros.nodes import interface as api
 from mkm_ros.nodes import params as P
 from mkm_ros.nodes.interface import RCLError
-from mkm_ros.nodes.params import early_exit
 
 
 SPLITS = ('session', 'run')
@@ -404,7 +403,7 @@ class Logger(Node):
 
 def main(args=None):
     """Run the logger until SIGINT/SIGTERM, then finalise its files (exit 1 on an error)."""
-    if (code := early_exit('logger', __doc__, args)) is not None:
+    if (code := P.early_exit('logger', __doc__, args)) is not None:
         return code
     # our own handlers only set a flag: the spin loop stops between callbacks, never inside a
     # file write, then drains what was received and finalises the files

@@ -35,7 +35,6 @@ from mkm_ros.logging.definitions import split_type
 from mkm_ros.logging.reader import iter_recorded, read_topics
 from mkm_ros.nodes import params as P
 from mkm_ros.nodes.interface import RCLError
-from mkm_ros.nodes.params import early_exit
 
 REPLAY_DEPTH = 2000  # keep-last depth: a burst at rate 0 must not overwrite unacknowledged data
 ACK_TIMEOUT_S = 5.0
@@ -149,10 +148,10 @@ class Replay(Node):
 
 
 def main(args=None):
-    if (code := early_exit('replay', __doc__, args,
-                           usage=f'{USAGE} (ros2 run mkm_ros replay ...)')) is not None:
+    usage = f'{USAGE} (ros2 run mkm_ros replay ...)'
+    if (code := P.early_exit('replay', __doc__, args, usage)) is not None:
         return code
-    P.ros_init('replay', args, usage=f'{USAGE} (ros2 run mkm_ros replay ...)')
+    P.ros_init('replay', args, usage)
     log = rclpy.logging.get_logger('replay')
     node, failed = None, False
     try:
