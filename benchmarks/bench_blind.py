@@ -21,9 +21,9 @@ the headline.
 
 With ``--load-cells`` every case's record also carries the summed force of a load-cell wall
 (``barrier_force_N``, through the same acquisition chain, test/blind/acquire.py), as NHTSA
-full-frontal tests do; ``--set NAME=VALUE`` is passed to ``mkm diagnose`` (e.g.
-``--set objective.weights.barrier_force=1`` fits the load cells beside the body acceleration,
-which the diagnosis otherwise holds out).
+full-frontal tests do, and the diagnosis fits them beside the body acceleration (its default
+wherever a record has load cells); ``--set NAME=VALUE`` is passed to ``mkm diagnose`` (e.g.
+``--set objective.weights.barrier_force=0`` holds them out instead).
 
     PYTHONPATH=. .venv/bin/python benchmarks/bench_blind.py [--seeds 1 2 3] [--cases a b]
         [--load-cells] [--set NAME=VALUE ...]

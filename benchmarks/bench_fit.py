@@ -1,9 +1,10 @@
 """Benchmark: the fit of the bundled NHTSA test, PSO (body only vs multi-signal) and polish.
 
 1. The paper budget (Np 40, Ni 80, 12 parameters, the bundled barrier config) in-process,
-   PSO alone (``fit(problem, polish='none')``), with the body-only objective and with the
-   multi-signal one (body acceleration + barrier force + engine acceleration, each model
-   signal CFC filtered like its data). Target: multi-signal < 1 s, and its ratio to body-only.
+   PSO alone (``fit(problem, polish='none')``), with the body-only objective, the default one
+   (body acceleration + the summed load cells) and the multi-signal one (+ the engine
+   acceleration), each model signal CFC filtered like its data. Target: multi-signal < 1 s,
+   and the ratios to body-only.
 2. The polish from the same starts (the swarm's best and 3 other good distinct particles):
    - ours: scipy least_squares 'trf' in log space, the finite-difference Jacobian as ONE
      batch simulation of the 12 perturbed sets (``fitting.polish``);
@@ -31,6 +32,7 @@ from mkm_ros.fitting.fit import BoundWarning, fit
 from mkm_ros.fitting.polish import least_squares_polish, pick_starts
 from mkm_ros.fitting.problem import build_problem
 
+BODY = {'objective.weights.barrier_force': 0.0}
 MULTI = {'objective.weights.barrier_force': 1.0, 'objective.weights.engine_accel': 1.0}
 
 
@@ -83,19 +85,24 @@ def main() -> None:
     t_load, acd = timed(load_acd, args.repeat)
     print(f'bundled test loaded in {t_load:.3f} s (EV5 header, 4 body, 2 engine and '
           f'{acd.metadata.get("barrier_channels", 0)} barrier load-cell channels)')
-    body = build_problem(load_settings(default_config_path()), acd)
+    body = build_problem(load_settings(default_config_path(), BODY), acd)
+    both = build_problem(load_settings(default_config_path()), acd)
     multi = build_problem(load_settings(default_config_path(), MULTI), acd)
     print(f'budget: Np={body.pso.particles}, Ni={body.pso.iterations}, {body.lower.size} '
           f'parameters, {body.scenario.n_samples} samples at {body.scenario.dt_s * 1e3:g} ms')
     t_body, r_body = timed(lambda: fit(body, polish='none'), args.repeat)
+    t_both, r_both = timed(lambda: fit(both, polish='none'), args.repeat)
     t_multi, r_multi = timed(lambda: fit(multi, polish='none'), args.repeat)
     print(f'PSO body only    : {t_body:7.3f} s (median of {args.repeat}), error '
           f'{r_body.error:.3f} m/s²')
+    print(f'PSO default      : {t_both:7.3f} s, error {r_both.error:.3f} m/s² '
+          f'({", ".join(both.objective.names)}); ratio to body only {t_both / t_body:.2f}')
     print(f'PSO multi-signal : {t_multi:7.3f} s, error {r_multi.error:.3f} m/s² '
           f'({", ".join(multi.objective.names)}); ratio to body only {t_multi / t_body:.2f}; '
           f'target < 1 s: {"met" if t_multi < 1.0 else "NOT met"}')
 
-    for label, problem, res in (('body only', body, r_body), ('multi-signal', multi, r_multi)):
+    for label, problem, res in (('body only', body, r_body), ('default', both, r_both),
+                                ('multi-signal', multi, r_multi)):
         pso = res.pso
         space = problem.space
         starts = pick_starts(np.vstack([pso.x[None], pso.population_x]),

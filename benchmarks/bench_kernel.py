@@ -60,7 +60,9 @@ OLD_COMMIT = 'a25fedc'  # the model before the kernel rewrite
 def problem_for(kind: str):
     """Build the paper budget's problem in the force or the barrier scenario (0.5 s at 1 ms)."""
     name = 'paper_myvi.yaml' if kind == 'force' else 'barrier_nhtsa.yaml'
-    extra = {} if kind == 'force' else {'scenario.duration_s': 0.5}
+    # the baselines score the body acceleration alone: so does ours (the load cells held out)
+    extra = {} if kind == 'force' else {'scenario.duration_s': 0.5,
+                                        'objective.weights.barrier_force': 0.0}
     return build_problem(load_settings(default_config_path(name), extra), load_acd(None))
 
 

@@ -24,7 +24,7 @@ from mkm_ros.fitting.problem import build_problem
 from mkm_ros.reporting.fit_plots import identifiability_figure
 from mkm_ros.reporting.output import Outputs
 
-CASES = {'body acceleration': {},
+CASES = {'body acceleration': {'objective.weights.barrier_force': 0.0},
          '+ barrier force': {'objective.weights.barrier_force': 1.0},
          '+ barrier force + engine': {'objective.weights.barrier_force': 1.0,
                                       'objective.weights.engine_accel': 1.0}}

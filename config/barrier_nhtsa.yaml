@@ -17,7 +17,7 @@
       deformation_weight: 0.0    # weight of the crush (normalised like the signals below)
       weights:                   # each signal normalised by its data RMS; error in m/s²
         body_accel: 1.0          # m1 vs the body accelerometers (the error is expressed in it)
-        barrier_force: 0.0       # barrier scenario: sum m_i a_i vs the summed load cells
+        barrier_force: 1.0       # sum m_i a_i vs the summed load cells, where the ACD has them
         engine_accel: 0.0        # the engine mass (mkm7: m4) vs the engine accelerometers
     bounds:                      # wide enough for real barrier tests, searched in log space
       k_min: [10000.0]

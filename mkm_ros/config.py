@@ -68,8 +68,9 @@ SCHEMA: dict[str, Param] = {
                                           0.0, 100.0),
     'objective.weights.body_accel': Param(1.0, 'weight of the body acceleration (m1); the error '
                                           'is expressed in it', '', 1.0e-6, 100.0),
-    'objective.weights.barrier_force': Param(0.0, 'weight of the barrier force (barrier scenario: '
-                                             'the force on the front mass)', '', 0.0, 100.0),
+    'objective.weights.barrier_force': Param(1.0, 'weight of the barrier force (barrier scenario: '
+                                             'the force on the front mass), fitted where the '
+                                             'record has it', '', 0.0, 100.0),
     'objective.weights.engine_accel': Param(0.0, 'weight of the engine acceleration (the engine '
                                             'mass, mkm7 m4)', '', 0.0, 100.0),
     'model.engine_mass': Param(0, 'engine mass number for the engine acceleration (1 = m1); '

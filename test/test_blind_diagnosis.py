@@ -106,3 +106,23 @@ def test_blind_verdict_survives_small_perturbations(name, tmp_path, capsys):
             changed[label] = got
     capsys.readouterr()
     assert not changed, f'{name} at seed {SEED}: {base} changes: {changed}'
+
+
+# with a load-cell wall (the record's barrier_force_N, CFC 60), which the diagnosis fits by
+# default: a null stays a null, and three cases it gets wrong from the acceleration alone at
+# seed 1 come right (bench_blind --load-cells: 83 of 120 against 68 at seeds 1-4, 23, 24)
+WITH_LOAD_CELLS = ('null_4m_12ms', 'plateau_5m', 'trigger_early_8m_g', 'tearing_mount_5m')
+
+
+@pytest.mark.filterwarnings('ignore')
+@pytest.mark.parametrize('name', WITH_LOAD_CELLS)
+def test_blind_case_with_load_cells_gets_its_verdict(name, tmp_path, capsys):
+    import dataclasses
+    case = dataclasses.replace(next(c for c in cases.CASES if c.name == name), with_force=True)
+    result, code, tolerances = diagnose(case, SEED, tmp_path)
+    capsys.readouterr()
+    assert 'barrier_force' in result['error_definition']  # fitted, so not held out
+    assert not result['baseline']['held_out'] and not any(c['held_out']
+                                                          for c in result['candidates'])
+    right, said = score.judge(case, tolerances, result, code)
+    assert right, f'{name} with load cells at seed {SEED}: said {said}'

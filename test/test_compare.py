@@ -91,9 +91,20 @@ def test_compare_reads_the_effort_as_a_force_and_older_recordings_as_acceleratio
     mcap, out = tmp_path / 'run.mcap', tmp_path / 'cmp.json'
     _record(mcap, problem, [('r-base', 'baseline', problem.x_init)], effort_unit=unit)
     assert main(['compare', str(mcap), '--json', str(out)]) == 0
+    if unit is None:  # no masses in the event: scored on the body acceleration alone
+        problem = build_problem(load_settings(default_config_path(),
+                                              {'objective.weights.barrier_force': 0.0}),
+                                load_acd(None))
     ref = evaluate(problem, problem.simulate(problem.x_init))
-    assert json.loads(out.read_text())['runs'][0]['metrics']['error'] == pytest.approx(
-        ref['error'], rel=1e-12)
+    got = json.loads(out.read_text())['runs'][0]['metrics']
+    assert got['error'] == pytest.approx(ref['error'], rel=1e-12)
+    assert ('barrier_force' in problem.objective.names) == (unit == 'N')
+    if unit == 'N':  # the load cells scored against sum m_i a_i of the recorded masses
+        assert got['signals']['barrier_force']['weight'] == 1.0
+        assert got['signals']['barrier_force']['rmse'] == pytest.approx(
+            ref['signals']['barrier_force']['rmse'], rel=1e-12)
+    else:
+        assert 'barrier_force' not in got['signals']
 
 
 @pytest.mark.parametrize('unit, masses, shown', [

@@ -470,15 +470,15 @@ def test_the_bundled_verdict_is_stable_under_small_perturbations_and_seeds():
         problem = build_problem(load_settings(default_config_path(), dict(settings, **over)),
                                 data)
         d = diagnosis.run_diagnosis(problem)
-        runs.append((d.status, d.identified_effects))
+        runs.append((d.status, d.identified_effects, sorted(d.ambiguous)))
         assert d.reference.error <= d.baseline.error + 1e-9  # the "before" is the best linear
         assert d.final.error <= d.reference.error + 1e-9  # extended models nest the chain
         assert d.floor.source == 'redundant_sensors' and d.anchor is not None
-        assert d.reference.held_anchor == {  # the held-out rule's second yardstick
-            'barrier_force_N': d.anchor['signals']['barrier_force']['rmse']}
+        assert problem.objective.names == ['body_accel', 'barrier_force']  # the default
+        assert d.reference.held_out == d.reference.held_anchor == {}  # nothing held out
         ident = d.to_json()['extended']['identifiability']  # the after's own, not the before's
-        assert len(ident['parameters']) == d.final.model.n_params > 12
-    assert len(set(map(str, runs))) == 1, runs
+        assert len(ident['parameters']) == d.final.model.n_params
+    assert len(set(map(str, runs))) == 1 and runs[0][0] != 'none_needed', runs  # 13x the floor
 
 
 def test_discovered_law_kernel_gives_the_numpy_bits():

@@ -13,6 +13,7 @@ from mkm_ros.data.load import load_acd
 from mkm_ros.errors import InputError
 from mkm_ros.fitting.fit import BoundWarning, fit
 from mkm_ros.fitting.problem import build_problem
+from mkm_ros.model.result import total_force
 from mkm_ros.signals.cfc import cfc_filter
 
 # the truth's own constants (not the library's presets)
@@ -121,17 +122,44 @@ def test_multi_signal_error_is_the_normalised_sum_of_squares():
     assert signals['barrier_force']['rmse'] < 1e-3 * rms(force)
 
 
+def test_signals_the_record_or_scenario_lacks_are_fitted_without_with_a_note():
+    import dataclasses
+    force = _truth_acd()  # body acceleration, crush and the wall force
+    acd = AcdData(force.t_s, force.accel_mps2, force.deformation_m, V0, force.test_mass_kg, {},
+                  'no load cells')
+    p = _truth_problem(acd, {'objective.weights.engine_accel': 1.0,
+                             'objective.weights.barrier_force': 2.0})
+    assert p.objective.names == ['body_accel']
+    assert sum('has no engine_accel signal; fitted without it' in n for n in p.notes) == 1
+    assert sum('has no barrier_force signal; fitted without it' in n for n in p.notes) == 1
+    p = _truth_problem(force, {'scenario.kind': 'force'})  # weighted 1 by default
+    assert p.objective.names == ['body_accel']
+    assert any('the force scenario has no barrier force; fitted without it' in n
+               for n in p.notes)
+    assert _truth_problem(force, {}).objective.names == ['body_accel', 'barrier_force']
+    assert _truth_problem(force, {'objective.weights.barrier_force': 0.0}).objective.names \
+        == ['body_accel']
+    notes = _truth_problem(force, {}).notes
+    assert not any('fitted without' in n for n in notes)
+    assert any(n.startswith('barrier_force_cfc: ') and 'compared unfiltered' in n for n in notes)
+    stated = dataclasses.replace(force, metadata={'barrier_force_cfc': '60'})
+    assert not any('barrier_force_cfc' in n for n in _truth_problem(stated, {}).notes)
+
+
 def test_signals_the_model_or_data_cannot_give_are_one_line_errors():
+    import dataclasses
     acd = _truth_acd()
+    p = _truth_problem(acd, {})  # the weights given to a problem directly are checked
     with pytest.raises(InputError, match='objective.weights.engine_accel: .*has no engine_accel'):
-        _truth_problem(acd, {'objective.weights.engine_accel': 1.0})
+        dataclasses.replace(p, weights={'body_accel': 1.0, 'engine_accel': 1.0})
     engine = AcdData(acd.t_s, acd.accel_mps2, acd.deformation_m, V0, acd.test_mass_kg, {}, 'e',
                      engine_accel_mps2=acd.accel_mps2)
     with pytest.raises(InputError, match='the single_kelvin chain has no engine mass'):
         _truth_problem(engine, {'model.preset': 'single_kelvin', 'model.masses_kg': [],
                                 'objective.weights.engine_accel': 1.0})
     with pytest.raises(InputError, match='only the barrier scenario has a barrier force'):
-        _truth_problem(acd, {'scenario.kind': 'force', 'objective.weights.barrier_force': 1.0})
+        dataclasses.replace(_truth_problem(acd, {'scenario.kind': 'force'}),
+                            weights={'body_accel': 1.0, 'barrier_force': 1.0})
     with pytest.raises(InputError, match='polish.method'):
         _truth_problem(acd, {'polish.method': 'newton'})
 
@@ -149,7 +177,8 @@ def test_bundled_test_masses_scaled_and_v0_taken():
     assert any('scaled' in n for n in p.notes)
     assert p.scenario.t_s[-1] <= p.acd.t_s[-1]
     assert p.objective.engine == 3  # mkm7: m4, engine and mount
-    assert {s.name: s.cfc for s in p.objective.signals} == {'body_accel': 60}
+    # the load cells are fitted by default, filtered with their class
+    assert {s.name: s.cfc for s in p.objective.signals} == {'body_accel': 60, 'barrier_force': 60}
     assert set(p.target.signals) == {'body_accel', 'barrier_force', 'engine_accel', 'deformation'}
     # the bottom engine accelerometer ends at 66.9 ms: the engine signal is scored until then
     eng = p.target.signals['engine_accel']
@@ -158,20 +187,30 @@ def test_bundled_test_masses_scaled_and_v0_taken():
 
 @pytest.mark.parametrize('kind', ['barrier', 'force'])
 def test_the_fit_scores_the_body_channels_alone_with_the_same_bits(kind):
-    """FitProblem.errors/residuals simulate only the body channels when nothing else is scored:
-    the errors and residuals are bit for bit those of a full SimResult (what a simulator node
-    scores); with the barrier force weighted every mass is written out again."""
-    problem = build_problem(load_settings(default_config_path(), {'scenario.kind': kind}),
+    """FitProblem.errors/residuals simulate only the body channels (body acceleration, crush,
+    total force) when nothing else is scored: the errors and residuals are bit for bit those of
+    a full SimResult (what a simulator node scores), with the load cells fitted too."""
+    problem = build_problem(load_settings(default_config_path(),
+                                          {'scenario.kind': kind,
+                                           'objective.weights.barrier_force': 0.0}),
                             load_acd(None))
     rng = np.random.default_rng(4)
     x = np.exp(rng.uniform(np.log(problem.lower), np.log(problem.upper), (16, problem.lower.size)))
     full = problem.simulate(x)
-    assert problem.objective.body_only
+    assert problem.objective.body_outputs
     assert np.array_equal(problem.errors(x), problem.score(full))
     assert np.array_equal(problem.residuals(x), problem.objective.residuals(full))
     if kind == 'barrier':
-        both = build_problem(load_settings(default_config_path(),
-                                           {'objective.weights.barrier_force': 1.0}),
-                             load_acd(None))
-        assert not both.objective.body_only
-        assert np.array_equal(both.errors(x), both.score(both.simulate(x)))
+        both = build_problem(load_settings(default_config_path()), load_acd(None))
+        assert both.objective.body_outputs  # the load cells: the total force, same bits
+        assert problem._outputs == both._outputs == 'body'
+        full = both.simulate(x)
+        assert np.array_equal(both.errors(x), both.score(full))
+        assert np.array_equal(both.residuals(x), both.objective.residuals(full))
+        crush = build_problem(load_settings(default_config_path(),
+                                            {'objective.deformation_weight': 1.0}), load_acd(None))
+        assert not crush.objective.body_outputs  # the crush is summed otherwise on that path
+        assert np.array_equal(crush.errors(x), crush.score(crush.simulate(x)))
+        body = both.simulate(x, outputs='body')
+        assert np.array_equal(body.total_force_N, total_force(full.a, full.chain.m))
+        assert np.array_equal(body.body_accel_mps2, full.body_accel_mps2)

@@ -6,6 +6,7 @@ from scipy.integrate import solve_ivp
 from mkm_ros.errors import InputError
 from mkm_ros.model.chain import (PAPER_C_OPT, PAPER_K_OPT, Chain, mkm7, preset, single_kelvin,
                                  two_mass)
+from mkm_ros.model.result import total_force
 from mkm_ros.model.simulate import Scenario, expm_batch, simulate
 
 
@@ -205,6 +206,9 @@ def test_body_outputs_are_the_full_ones(kind):
     assert np.array_equal(body.body_accel_mps2, full.body_accel_mps2)
     assert np.allclose(body.deformation_m, full.deformation_m, rtol=0, atol=1e-12)
     assert np.array_equal(body.contact, full.contact)
+    # the total force sum m_i a_i (the barrier force), summed as total_force sums a full run
+    assert np.array_equal(body.total_force_N, total_force(full.a, chain.m))
+    assert not body.total_force_N[3].any() and np.abs(body.total_force_N).max() > 1e4
 
 
 @pytest.mark.parametrize('kind', ['force', 'barrier'])

@@ -3,7 +3,8 @@
 --acd takes globs ('runs/*.csv'), folders and files (ACD CSV or NHTSA .EV5), repeatable. Each
 fit runs on a worker of a LocalCluster sized to the machine (or of --scheduler's cluster); a
 file that cannot be fitted is reported in its row and the others complete (exit status 1).
-Writes OUT.csv and OUT.md: file, seed, status, error (RMSE body acceleration, m/s²),
+Writes OUT.csv and OUT.md: file, seed, status, error (the objective, m/s²: the RMSE of the body
+acceleration, with the summed load cells too where a file has them),
 deformation RMSE (m), ISO/TS 18571 rating, peak % errors, parameters (SI), on-bound names.
 """
 from __future__ import annotations

@@ -2,7 +2,11 @@
 
 Reads every run of kind final, baseline or extended (or the runs named by --run) from RUN.mcap,
 resamples each onto its own 1 kHz grid, and prints and plots the same metrics as `mkm fit`:
-error (RMSE of body acceleration, m/s²), deformation RMSE, ISO/TS 18571, crash-pulse metrics.
+error (the fit's objective, m/s²: the body acceleration and, where the config weights them and
+the crash data have them, the summed load cells against sum m_i·a_i of the recorded masses; an
+engine acceleration weighted in the config is not scored here, and recordings from before the
+run events gave masses are scored on the body acceleration alone), deformation RMSE, ISO/TS
+18571 per signal, crash-pulse metrics.
 Before/after runs of a diagnosis appear side by side. Runs of two benches (bench_id in their
 run events) are never scored together: a file holding several needs --bench.
 """
@@ -16,6 +20,7 @@ import numpy as np
 from mkm_ros.cli.common import acd_from_args, outputs_from_args, plot_stem, settings_from_args
 from mkm_ros.diagnosis.effects import get as get_effect
 from mkm_ros.errors import InputError
+from mkm_ros.fitting.evaluate import recorded_metrics
 from mkm_ros.fitting.fit import response_metrics
 from mkm_ros.fitting.problem import Target
 from mkm_ros.logging.runs import RecordedRun, read_runs
@@ -87,10 +92,20 @@ def score_run(r: RecordedRun, acd, settings) -> tuple[dict, np.ndarray, np.ndarr
     """
     dt = float(r.start.get('dt_s') or np.median(np.diff(r.t_s)))
     t = np.arange(0.0, r.t_s[-1] + dt / 2, dt)
-    accel = np.interp(t, r.t_s, r.a[:, 0])
-    deform = np.interp(t, r.t_s, crush_m(r.x, r.start.get('scenario_kind', 'barrier')))
+    kind = r.start.get('scenario_kind', 'barrier')
+    a = r.a
+    accel = np.interp(t, r.t_s, a[:, 0])
+    deform = np.interp(t, r.t_s, crush_m(r.x, kind))
     target = Target.from_acd(acd, t, settings['objective.window_end_s'])
-    return response_metrics(target, acd.impact_speed_mps, dt, accel, deform), t, accel, deform
+    if r.start.get('effort_unit') is None:  # recorded before the masses were: body only
+        return response_metrics(target, acd.impact_speed_mps, dt, accel, deform), t, accel, \
+            deform
+    weights = {n: settings[f'objective.weights.{n}'] for n in ('body_accel', 'barrier_force')}
+    weights['deformation'] = settings['objective.deformation_weight']
+    every = np.column_stack([np.interp(t, r.t_s, col) for col in a.T])
+    metrics = recorded_metrics(target, kind, acd.impact_speed_mps, dt, every, deform,
+                               r.start['masses_kg'], weights)
+    return metrics, t, accel, deform
 
 
 def run(args) -> int:

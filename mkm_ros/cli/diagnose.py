@@ -2,11 +2,11 @@
 
 Fits the chain (as `mkm fit`) and polishes it, measures the floor the data allow (redundant
 sensors, else the pre-trigger record), analyses the residual, refits the chain extended by each
-effect of the library, and accepts an effect only when it lowers the acceleration RMSE by
->= 10 % and the BIC on the effective sample size by >= 10 without worsening the held-out
-signals. Prints the verdict; --json writes every number, --report DIR a Markdown report with
-PNG plots. Records too short to judge end with status insufficient_data and exit 2 (the JSON
-is still written).
+effect of the library, and accepts an effect only when it lowers the error (the objective: the
+body acceleration, with the summed load cells where the record has them) by >= 10 % and the BIC
+on the effective sample size by >= 10 without worsening the held-out signals. Prints the
+verdict; --json writes every number, --report DIR a Markdown report with PNG plots. Records too
+short to judge end with status insufficient_data and exit 2 (the JSON is still written).
 """
 from __future__ import annotations
 

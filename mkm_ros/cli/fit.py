@@ -3,9 +3,10 @@
 PSO is the paper's procedure; the polish is --polish lsq (the default), --polish none keeps
 the paper's PSO alone.
 
-error = the objective (fitting.objective), m/s²: with the default weights the RMSE of the
-vehicle-body acceleration, model (CFC filtered like the data) vs ACD, over the ACD window;
---weight barrier_force=1 / engine_accel=1 add those signals, each normalised by its data's RMS.
+error = the objective (fitting.objective), m/s²: the RMSE of the vehicle-body acceleration,
+model (CFC filtered like the data) vs ACD, over the ACD window, joined by the summed barrier
+load cells where the data have them (weight 1 by default; --weight barrier_force=0 fits the body
+acceleration alone) and by --weight engine_accel=1, each signal normalised by its data's RMS.
 Reported: PSO and polished error, RMSE and ISO/TS 18571 per signal, the parameters the data
 do not determine. --model bilinear fits the single-mass bilinear elasto-plastic model instead.
 Writes --json and PNG plots (acceleration, deformation, convergence, force-crush when the data

@@ -2,7 +2,8 @@
 
 A candidate is accepted against the linear reference (or, for a second effect, against the
 single refitted with the same effort) only if all hold:
-- its acceleration RMSE is at least MIN_GAIN below (10 %: a gain a re-fit alone does not give);
+- its error (the objective: the body acceleration, and the load cells where they are fitted)
+  is at least MIN_GAIN below (10 %: a gain a re-fit alone does not give);
 - the BIC on the effective sample size, N_eff ln(RSS/N) + p ln N_eff, falls by at least
   -MAX_DELTA_BIC = 10 ("very strong" evidence on Kass and Raftery's scale);
 - no effect parameter ends on a bound of its search range other than the one that switches

@@ -7,10 +7,8 @@ import numpy as np
 
 from mkm_ros.diagnosis.effects import library
 from mkm_ros.diagnosis.model import ExtendedModel
+from mkm_ros.fitting.fit import objective_definition
 from mkm_ros.model.simulate import SimResult
-
-ERROR_DEFINITION = ('RMSE of vehicle-body acceleration, model vs ACD, m/s², over the ACD window '
-                    'on the model grid, the model filtered like the data channel')
 
 
 @dataclass(eq=False)  # candidates are compared by identity
@@ -155,7 +153,7 @@ class DiagnosisResult:
                    error_change_pct=100.0 * (fin.error / ref.error - 1.0))
         return {
             'status': self.status, 'message': self.message,
-            'error_definition': ERROR_DEFINITION,
+            'error_definition': objective_definition(self.problem),
             'baseline': base, 'extended': ext,
             'linear_reference': {'error': ref.error, 'parameters': ref.model.parameters(ref.x),
                                  'note': 'the same chain as baseline: the best linear chain'},

@@ -124,6 +124,30 @@ def response_metrics(target, v0_mps: float, dt_s: float, body_accel: np.ndarray,
                       np.asarray(deformation, float))
 
 
+def recorded_metrics(target, kind: str, v0_mps: float, dt_s: float, a: np.ndarray,
+                     deformation: np.ndarray, masses_kg, weights: dict) -> dict:
+    """Return the figures of a recorded response: every mass' acceleration a (T, N), m/s².
+
+    Scored like the fit: the body acceleration and, where ``weights`` {signal: w} weight them
+    and the target has them, the barrier force (sum of m_i·a_i over ``masses_kg``, the barrier
+    scenario only) and the deformation. The engine acceleration, which needs the chain's
+    engine mass, is not scored here.
+    """
+    names = ['body_accel']
+    if kind == 'barrier' and weights.get('barrier_force', 0.0) > 0:
+        names.append('barrier_force')
+    if weights.get('deformation', 0.0) > 0:
+        names.append('deformation')
+    names = [n for n in names if n in target.signals]
+    body = target.signals['body_accel']
+    obj = Objective(tuple(target.signals[n] for n in names),
+                    {n: float(weights.get(n, 1.0)) for n in names},
+                    np.asarray(masses_kg, float), None, dt_s, body.scale)
+    keep = {n: s for n, s in target.signals.items() if n != 'engine_accel'}
+    return metrics_of(obj, replace(target, signals=keep), kind, v0_mps, dt_s,
+                      np.asarray(a, float), np.asarray(deformation, float))
+
+
 def _only_body(target):
     """Return the target with its body acceleration and deformation signals only."""
     keep = {n: s for n, s in target.signals.items() if n in ('body_accel', 'deformation')}

@@ -22,8 +22,9 @@ its data there,
     error = RMS_body · sqrt( sum_s w_s · (RMSE_s / RMS_s)² )      [m/s²]
 
 so each signal counts by its relative misfit (no unit dominates) and the figure reads as a body
-acceleration RMSE: with the default weights (body_accel 1, the others 0) it IS the RMSE of the
-body acceleration. It is a sum of squares: ``residuals`` returns the vector r with
+acceleration RMSE: with body_accel alone (a record without load cells, or barrier_force
+weighted 0) it IS the RMSE of the body acceleration. By default body_accel and barrier_force
+weigh 1 each (``config``). It is a sum of squares: ``residuals`` returns the vector r with
 |r|² = error², which the least-squares polish minimises.
 """
 from __future__ import annotations
@@ -33,6 +34,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from mkm_ros.errors import InputError
+from mkm_ros.model.result import total_force
 from mkm_ros.signals.cfc import (CFC_CLASSES, MIN_RATE_PER_3DB, MINUS_3DB_RATIO,
                                  filter_model_pulse)
 
@@ -121,19 +123,20 @@ class Objective:
         return [s.name for s in self.signals]
 
     @property
-    def body_only(self) -> bool:
-        """Whether the body acceleration is all it scores (``outputs='body'`` then suffices).
+    def body_outputs(self) -> bool:
+        """Whether ``outputs='body'`` gives all it scores (the body acceleration, the force).
 
-        The body channel of ``outputs='body'`` is bit for bit that of a full SimResult.
+        Those channels of a BodyResponse are bit for bit those of a full SimResult (its crush is
+        summed otherwise, equal to about 1e-13 m only: a weighted deformation reads every mass).
         """
-        return self.names == ['body_accel']
+        return set(self.names) <= {'body_accel', 'barrier_force'}
 
     def _project(self, name: str, a: np.ndarray) -> np.ndarray:
         """Signal ``name`` (P, T) of accelerations a (P, T, N): a body, force or engine curve."""
         if name == 'body_accel':
             return a[..., 0]
         if name == 'barrier_force':
-            return a @ self.masses_kg
+            return total_force(a, self.masses_kg)
         if name == 'engine_accel':
             return a[..., self.engine]
         raise KeyError(name)
@@ -174,18 +177,27 @@ class Objective:
         return y - self._zero(name, lead, zero_samples)
 
     def curves(self, a: np.ndarray, deformation: np.ndarray | None = None,
-               lead: np.ndarray | None = None) -> dict:
+               lead: np.ndarray | None = None, force: np.ndarray | None = None) -> dict:
         """Return {name: (P, T)} the scored model signals, each filtered like its data.
 
         The signals of one CFC class go through one filter call. lead: as for ``model_signal``.
+        force: the (P, T) barrier force when a holds the body alone (a BodyResponse's).
         """
-        raw = {s.name: self.model_signal(s.name, a, deformation, None, lead)
+        def unfiltered(name):
+            if name == 'barrier_force' and force is not None:
+                return force
+            if name == 'barrier_force' and a.shape[-1] != self.masses_kg.size:
+                raise ValueError('a response of the body alone has no barrier force')
+            return self._project(name, a)
+
+        raw = {s.name: (np.asarray(deformation) if s.name == 'deformation' else
+                        unfiltered(s.name) - self._zero(s.name, lead))
                for s in self.signals if s.cfc is None}
         for cfc in {s.cfc for s in self.signals if s.cfc is not None}:
             names = [s.name for s in self.signals if s.cfc == cfc]
             leads = None if lead is None else np.concatenate([self._project(n, lead)
                                                               for n in names])
-            rows = filter_model_pulse(np.concatenate([self._project(n, a) for n in names]),
+            rows = filter_model_pulse(np.concatenate([unfiltered(n) for n in names]),
                                       self.dt_s, cfc, leads)
             for n, part in zip(names, np.split(rows, len(names))):
                 raw[n] = part - self._zero(n, lead)
@@ -223,14 +235,15 @@ class Objective:
 
     # -- on a SimResult of the chain -------------------------------------------------------
     def residuals(self, sim) -> np.ndarray:
-        """(P, N) residual vectors of a chain SimResult (a BodyResponse if ``body_only``)."""
+        """(P, N) residual vectors of a chain SimResult (a BodyResponse if ``body_outputs``)."""
         return self.residuals_of(self.curves(_accel(sim), sim.deformation_m,
-                                             getattr(sim, 'lead_a', None)), sim.stable)
+                                             getattr(sim, 'lead_a', None), _force(sim)),
+                                 sim.stable)
 
     def errors(self, sim) -> np.ndarray:
-        """(P,) errors, m/s², of a chain SimResult (a BodyResponse if ``body_only``)."""
+        """(P,) errors, m/s², of a chain SimResult (a BodyResponse if ``body_outputs``)."""
         return self.errors_of(self.curves(_accel(sim), sim.deformation_m,
-                                          getattr(sim, 'lead_a', None)), sim.stable)
+                                          getattr(sim, 'lead_a', None), _force(sim)), sim.stable)
 
 
 def _accel(sim) -> np.ndarray:
@@ -272,3 +285,8 @@ def build_objective(target, weights: dict, chain, scenario_kind: str, dt_s: floa
     ref = target.signals['body_accel'].scale
     return Objective(tuple(signals), {s.name: float(weights[s.name]) for s in signals},
                      chain.m, engine, dt_s, ref)
+
+
+def _force(sim) -> np.ndarray | None:
+    """(P, T) barrier force of a BodyResponse (None: a SimResult, whose accelerations give it)."""
+    return None if getattr(sim, 'a', None) is not None else getattr(sim, 'total_force_N', None)

@@ -3,10 +3,11 @@
 The settings are those of the PSO and of the polish.
 
 The objective (``fitting.objective``) is the one definition of ``error`` every front uses
-(``mkm fit``, the ROS optimizer, the diagnosis): with the default weights the RMSE of the
-vehicle-body acceleration (m/s²) between the model, CFC filtered like the data channel, and the
-ACD over the ACD window on the model's output grid; ``objective.weights.*`` add the barrier
-force, the engine acceleration and the deformation, each normalised by its data's RMS.
+(``mkm fit``, the ROS optimizer, the diagnosis): the RMSE of the vehicle-body acceleration
+(m/s²) between the model, CFC filtered like the data channel, and the ACD over the ACD window on
+the model's output grid, joined by the summed load cells wherever the ACD has them (weight 1 by
+default); ``objective.weights.*`` set those and add the engine acceleration and the
+deformation, each normalised by its data's RMS.
 """
 from __future__ import annotations
 
@@ -103,8 +104,8 @@ def score(body_accel: np.ndarray, deformation: np.ndarray, stable: np.ndarray, t
           deformation_weight: float = 0.0) -> np.ndarray:
     """Error per parameter set, m/s², from the body acceleration and deformation alone.
 
-    For fronts that only have those two curves of a response (the ROS optimizer today): the
-    objective with weights body_accel 1 and deformation ``deformation_weight``, the model body
+    For a response known only by those two curves: the objective with weights body_accel 1
+    and deformation ``deformation_weight``, the model body
     acceleration filtered like the data (``fitting.objective``). body_accel, deformation: (P, T)
     on ``target.t_s``; stable: (P,). Unstable sets score +inf. A problem's own objective
     (``FitProblem.score``) may weight more signals.
@@ -183,7 +184,7 @@ class FitProblem:
     @property
     def _outputs(self) -> str:
         """What the objective reads: the body channels alone are several times cheaper."""
-        return 'body' if self.objective.body_only else 'all'
+        return 'body' if self.objective.body_outputs else 'all'
 
     def score(self, sim: SimResult) -> np.ndarray:
         """(P,) errors, m/s², of an unfiltered chain response (filtered here like the data)."""
@@ -202,6 +203,33 @@ def _per_element(name: str, values: list[float], n: int) -> np.ndarray:
     if len(values) != n:
         raise InputError(f'{name}: give 1 or {n} values (got {len(values)})')
     return np.asarray(values, float)
+
+
+def _weights(settings: Settings, target: Target, kind: str, source: str, notes: list) -> dict:
+    """Return the objective's weights, a signal the record or scenario lacks dropped with a note.
+
+    A weighted barrier force or engine acceleration the ACD does not have (or a barrier force
+    in the force scenario) is fitted without, and ``notes`` says so: the load cells are
+    weighted by default and fitted wherever a record has them.
+    """
+    weights = {name: settings[f'objective.weights.{name}']
+               for name in ('body_accel', 'barrier_force', 'engine_accel')}
+    for name in ('barrier_force', 'engine_accel'):
+        if weights[name] <= 0.0:
+            continue
+        if name not in target.signals:
+            why = f'{source} has no {name} signal'
+        elif name == 'barrier_force' and kind != 'barrier':
+            why = f'the {kind} scenario has no barrier force'
+        else:
+            continue
+        weights[name] = 0.0
+        notes.append(f'objective.weights.{name}: {why}; fitted without it')
+    if weights['barrier_force'] > 0.0 and target.signals['barrier_force'].cfc is None:
+        notes.append(f'barrier_force_cfc: {source} does not state the class its load cells '
+                     'were filtered with (or the model grid is too coarse for it): the model '
+                     'force is compared unfiltered')
+    return weights
 
 
 def build_problem(settings: Settings, acd: AcdData) -> FitProblem:
@@ -244,8 +272,7 @@ def build_problem(settings: Settings, acd: AcdData) -> FitProblem:
                      constriction=settings['pso.constriction'], seed=settings['pso.seed'],
                      inertia_end=inertia_end if inertia_end > 0 else None,
                      log_space=(bool(settings['bounds.log_space']),) * (2 * e))
-    weights = {name: settings[f'objective.weights.{name}']
-               for name in ('body_accel', 'barrier_force', 'engine_accel')}
+    weights = _weights(settings, target, kind, acd.source, notes)
     polish = PolishOptions(method=settings['polish.method'], starts=settings['polish.starts'],
                            max_iterations=settings['polish.max_iterations'])
     return FitProblem(chain, scenario, target, acd, lower, upper, x_init, pso,

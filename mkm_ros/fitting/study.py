@@ -60,6 +60,9 @@ class Sweep:
 
 
 PAPER_BASE = Setting(iterations=80, particles=40, inertia=0.9)
+# the paper's procedure: PSO only, no polish (its tables compare PSO settings), on the body
+# acceleration alone; a study's own overrides come after these
+PAPER_PROCEDURE = (('polish.method', 'none'), ('objective.weights.barrier_force', 0.0))
 PAPER_SWEEPS = (Sweep('Ni', 'iterations', (40, 60, 80, 100)),
                 Sweep('Np', 'particles', (20, 30, 40, 50)),
                 Sweep('iw', 'inertia', (0.9, 1.0, 1.1, 1.2)))
@@ -148,7 +151,7 @@ class StudyPlan:
 
     def problem(self) -> FitProblem:
         """Build the study's fit problem, PSO options aside, to re-simulate the best runs."""
-        return FitTask(self.config, self.acd, self.overrides).problem()
+        return FitTask(self.config, self.acd, PAPER_PROCEDURE + self.overrides).problem()
 
 
 def plan_study(config, acd=None, seeds: Sequence[int] = range(1, 11),
@@ -172,8 +175,7 @@ def plan_study(config, acd=None, seeds: Sequence[int] = range(1, 11),
     plan.problem()  # a bad config or crash-data file fails here, once, before any work
     for setting in plan.settings:
         for seed in seeds:
-            # the paper's procedure: PSO only, no polish (its tables compare PSO settings)
-            over = ((('polish.method', 'none'),) + extra + tuple(setting.overrides().items())
+            over = (PAPER_PROCEDURE + extra + tuple(setting.overrides().items())
                     + (('pso.seed', seed),))
             plan.runs.append((setting, seed))
             plan.tasks.append(FitTask(plan.config, plan.acd, over,

@@ -187,11 +187,11 @@ def simulate_exact(chain: Chain, k, c, sc: Scenario, outputs: str = 'all'):
     args = (chain.m, k, c, 0.0 if barrier else float(sc.force_N), barrier, float(sc.v0_mps),
             sc.dt_s / sub, steps, sub, sc.n_samples)
     if outputs == 'body':
-        body, crush, contact = exact_kernel.run(*args, full=False)
+        body, crush, contact, force = exact_kernel.run(*args, full=False)
         with np.errstate(invalid='ignore'):
             stable = (np.isfinite(body).all(axis=1) & np.isfinite(crush).all(axis=1)
                       & (np.abs(crush).max(axis=1) < BLOWUP_M))
-        return BodyResponse(sc.t_s, body, crush, contact, stable, chain, sc)
+        return BodyResponse(sc.t_s, body, crush, contact, stable, chain, sc, force)
     x, v, a, contact = exact_kernel.run(*args)
     with np.errstate(invalid='ignore'):
         stable = np.isfinite(x).all(axis=(1, 2)) & (np.abs(x).max(axis=(1, 2)) < BLOWUP_M)

@@ -29,7 +29,8 @@ def run(m, k, c, force_n, barrier, v0, h, steps, sub, n_out, full=True):
     """Integrate P sets (k, c (P, E) checked).
 
     full: returns x, v, a (P, T, N) and contact (P, T); else body acceleration (P, T), crush
-    (P, T) (see ``result.crush_m``) and contact.
+    (P, T) (see ``result.crush_m``), contact and the total force sum_i m_i a_i (P, T), N, summed
+    as ``result.total_force`` sums the accelerations of a full run (the same bits).
     """
     p, e = k.shape
     pad = -(-p // LANES) * LANES
@@ -39,15 +40,15 @@ def run(m, k, c, force_n, barrier, v0, h, steps, sub, n_out, full=True):
     ct[:, :p] = c.T
     if full:
         x, v, a = (np.empty((e + 1, n_out, pad)) for _ in range(3))
-    else:  # crush into x, body acceleration into a
-        x, v, a = np.empty((1, n_out, pad)), np.empty((1, 1, 1)), np.empty((1, n_out, pad))
+    else:  # crush into x, total force into v, body acceleration into a
+        x, v, a = (np.empty((1, n_out, pad)) for _ in range(3))
     contact = np.empty((n_out, pad), dtype=np.bool_)
     _batch(m, kt, ct, force_n, barrier, v0, h, steps, sub, x, v, a, contact, full)
     # C order (P, T, N) like every SimResult: reductions downstream then give the same bits
     # whichever path produced the arrays
     if not full:
         return tuple(np.ascontiguousarray(arr.T) for arr in (a[0, :, :p], x[0, :, :p],
-                                                             contact[:, :p]))
+                                                             contact[:, :p], v[0, :, :p]))
     return tuple(np.ascontiguousarray(arr[..., :p].transpose(2, 1, 0)) for arr in (x, v, a)) + (
         np.ascontiguousarray(contact[:, :p].T),)
 
@@ -100,7 +101,7 @@ def _group(m, k, c, force_n, barrier, v0, h, steps, sub, levels, powers, x, v, a
            g0, full):
     """Step one group of LANES sets over the whole run, writing columns g0.. of the outputs.
 
-    All masses when full, else body acceleration into a and crush into x.
+    All masses when full, else body acceleration into a, crush into x, total force into v.
     """
     e = k.shape[0]
     s = 2 * e + 1
@@ -124,7 +125,7 @@ def _group(m, k, c, force_n, barrier, v0, h, steps, sub, levels, powers, x, v, a
     ynf = yn.reshape(-1)
     g = np.zeros(LANES)
     scratch = np.zeros((3, LANES))
-    _record(y, free, held, m_inv, k, c, force_n, com, w, 0.0, x, v, a, contact, g0, 0,
+    _record(y, free, held, m, m_inv, k, c, force_n, com, w, 0.0, x, v, a, contact, g0, 0,
             scratch, full, barrier)
     due = sub
     for step in range(1, steps):
@@ -137,7 +138,7 @@ def _group(m, k, c, force_n, barrier, v0, h, steps, sub, levels, powers, x, v, a
         y, yn = yn, y  # the two state buffers trade places: no copy
         yf, ynf = ynf, yf
         if step == due:
-            _record(y, free, held, m_inv, k, c, force_n, com, w, step * h, x, v, a, contact,
+            _record(y, free, held, m, m_inv, k, c, force_n, com, w, step * h, x, v, a, contact,
                     g0, step // sub, scratch, full, barrier)
             due += sub
 
@@ -262,7 +263,7 @@ def _switch_mode(y, held, m, com, w, t):
 
 # inlined into the step loop, like _switching
 @njit(error_model='numpy', inline='always')
-def _record(y, free, held, m_inv, k, c, force_n, com, w, t, x, v, a, contact, g0, col,
+def _record(y, free, held, m, m_inv, k, c, force_n, com, w, t, x, v, a, contact, g0, col,
             scratch, full, barrier):
     """Output sample col: every mass (``_sample``) or only what an objective reads."""
     if full:
@@ -283,7 +284,20 @@ def _record(y, free, held, m_inv, k, c, force_n, com, w, t, x, v, a, contact, g0
             x_front += com[0, lane] + com[1, lane] * dt + 0.5 * com[2, lane] * dt * dt
             crush += free[lane] * x_front
         x[base + uint64(lane)] = crush
-        a[base + uint64(lane)] = -(k[0, lane] * y[0, lane] + c[0, lane] * y[e, lane]) * m_inv[0]
+        # each mass' acceleration as _sample writes it, times its mass, summed from m1 on
+        behind = 0.0
+        total = 0.0
+        for i in range(e):
+            ahead = k[i, lane] * y[i, lane] + c[i, lane] * y[e + i, lane]
+            acc = (behind - ahead) * m_inv[i]
+            if i == 0:
+                a[base + uint64(lane)] = acc
+                total = acc * m[0]
+            else:
+                total = total + acc * m[i]
+            behind = ahead
+        total = total + (free[lane] * ((behind - force_n) * m_inv[e])) * m[e]
+        v[base + uint64(lane)] = total
         contact[col, g0 + lane] = held[lane]
 
 

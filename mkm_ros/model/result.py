@@ -32,12 +32,25 @@ def crush_m(x: np.ndarray, kind: str) -> np.ndarray:
     return x[..., 0] if kind == 'barrier' else x[..., 0] - x[..., -1]
 
 
+def total_force(a: np.ndarray, masses_kg: np.ndarray) -> np.ndarray:
+    """Return sum_i m_i a_i of accelerations a (..., N), N: the barrier's force on the chain.
+
+    Summed mass by mass from m1, left to right, so the compiled body path
+    (``exact_kernel``), which writes it without the accelerations, gets the same bits.
+    """
+    out = a[..., 0] * masses_kg[0]
+    for i in range(1, a.shape[-1]):
+        out = out + a[..., i] * masses_kg[i]
+    return out
+
+
 @dataclass
 class BodyResponse:
     """What an objective reads of P responses (``simulate(..., outputs='body')``).
 
     The body acceleration (P, T), m/s², SAE X (negative while decelerating), the crush (P, T),
-    m (see ``crush_m``), contact (P, T) and stable (P,), on the grid t_s. Duck-types the three
+    m (see ``crush_m``), contact (P, T) and stable (P,), on the grid t_s, and the total force
+    (P, T), N (``total_force``: the barrier force in the barrier scenario). Duck-types the
     properties of SimResult a score uses.
     """
 
@@ -48,6 +61,7 @@ class BodyResponse:
     stable: np.ndarray
     chain: Chain
     scenario: Scenario
+    total_force_N: np.ndarray | None = None
 
 
 @dataclass
@@ -149,7 +163,8 @@ class SimResult:
     def body(self) -> BodyResponse:
         """Return the objective's view of this result."""
         return BodyResponse(self.t_s, self.body_accel_mps2, self.deformation_m, self.contact,
-                            self.stable, self.chain, self.scenario)
+                            self.stable, self.chain, self.scenario,
+                            total_force(self.a, np.asarray(self.chain.m, float)))
 
     def rows(self, start: int, stop: int) -> 'SimResult':
         """Parameter sets start..stop-1 as a SimResult of their own (views)."""

@@ -33,8 +33,8 @@ def simulate(chain: Chain, k, c, scenario: Scenario, *, laws: Sequence[ElementLa
     force laws (``mkm_ros.model.laws``), each with parameters of shape (P, n_params) in
     ``law_params``. Invalid sets (k <= 0, c < 0, non-finite) and sets whose integration blew up
     come back with ``stable`` False and zero responses. outputs: 'all' returns a SimResult;
-    'body' a BodyResponse (body acceleration and crush only: what an objective reads, several
-    times cheaper to write out on the exact path).
+    'body' a BodyResponse (body acceleration, crush and total force only: what an objective
+    reads, several times cheaper to write out on the exact path).
     """
     if len(law_params) != len(laws):
         raise InputError(f'law_params: {len(law_params)} parameter arrays for {len(laws)} laws')
@@ -51,7 +51,7 @@ def simulate(chain: Chain, k, c, scenario: Scenario, *, laws: Sequence[ElementLa
         if outputs == 'all':
             arrays = (res.x, res.v, res.a)
         else:
-            arrays = (res.body_accel_mps2, res.deformation_m)
+            arrays = (res.body_accel_mps2, res.deformation_m, res.total_force_N)
         for arr in arrays:
             arr[bad] = 0.0
     return res

@@ -405,7 +405,11 @@ def run(args) -> int:
                              f'{out / "logger.log"})')
         compared = compare_recording(out, mcap, config, overrides)
     print('\nbench summary')
-    print(f"  error (RMSE body acceleration): {result['error']:.4f} m/s²  "
+    body = result.get('metrics', {}).get('body_accel_rmse_mps2', result['error'])
+    what = ('RMSE body acceleration' if len(result['objective']['signals']) == 1 else
+            f"objective: {', '.join(result['objective']['signals'])}; body acceleration RMSE "
+            f'{body:.4f} m/s²')
+    print(f"  error ({what}): {result['error']:.4f} m/s²  "
           f"[{result['pso']['particles']} x {result['pso']['iterations']}, "
           f"fit {result['wall_time_s']:.2f} s, "
           f"{result['ros']['time_per_evaluation_s'] * 1e3:.3f} ms/evaluation, "

@@ -17,6 +17,12 @@ REPORT_FILES = ('diagnosis.md', 'diagnosis_acceleration.png', 'diagnosis_residua
                 'diagnosis_candidates.png')
 
 
+def error_label(problem) -> str:
+    """Name the error: the body acceleration's RMSE, or the objective over several signals."""
+    names = problem.objective.names
+    return 'RMSE body acceleration' if len(names) == 1 else 'objective (' + ', '.join(names) + ')'
+
+
 def _get(m, *keys):
     for k in keys:
         m = m.get(k) if isinstance(m, dict) else None
@@ -26,8 +32,11 @@ def _get(m, *keys):
 def figures(result) -> list[tuple[str, float | None, float | None, float | None]]:
     """(label, before, after, data) rows of the before/after table."""
     ref, fin = result.reference.metrics, result.final.metrics
-    rows = [('error: RMSE body acceleration (m/s²)', ref['error'], fin['error'], None),
-            ('deformation RMSE (m)', ref.get('deformation_rmse_m'),
+    rows = [(f'error: {error_label(result.problem)} (m/s²)', ref['error'], fin['error'], None)]
+    if len(result.problem.objective.signals) > 1:
+        rows.append(('RMSE body acceleration (m/s²)', ref.get('body_accel_rmse_mps2'),
+                     fin.get('body_accel_rmse_mps2'), None))
+    rows += [('deformation RMSE (m)', ref.get('deformation_rmse_m'),
              fin.get('deformation_rmse_m'), None)]
     for label, key in (('peak acceleration error (%)', 'peak_accel_mps2'),
                        ('dynamic crush error (%)', 'dynamic_crush_m')):
@@ -120,8 +129,9 @@ def _response_plot(path: Path, result) -> str:
     if result.extended is not None:
         curves.append((f'extended: {result.extended.name}', result.extended))
     for label, cand in curves:
+        rmse = cand.metrics.get('body_accel_rmse_mps2', cand.error)
         ax.plot(t, body_curve(result.problem, cand.response)[0], lw=1.0, label=f'{label} '
-                f'({cand.error:.1f} m/s²)')
+                f'(RMSE {rmse:.1f} m/s²)')
     ax.set(xlabel='time after contact [ms]', ylabel='body acceleration [m/s²]',
            title=f'{Path(result.problem.acd.source).name}: {result.status}')
     ax.grid(alpha=0.3)
@@ -160,10 +170,11 @@ def _candidate_plot(path: Path, result) -> str:
     if result.anchor:
         ax.axvline(result.anchor['error'], color='tab:purple', ls='-.', lw=0.8,
                    label='single-mass bilinear')
-    if result.floor.value_mps2:
-        ax.axvline(result.floor.value_mps2, color='0.5', ls=':', label='floor')
+    if result.floor.value_mps2 and len(result.problem.objective.signals) == 1:
+        ax.axvline(result.floor.value_mps2, color='0.5', ls=':', label='floor')  # a body figure
     ax.invert_yaxis()
-    ax.set(xlabel='error: RMSE body acceleration [m/s²]', title='Candidates (green: accepted)')
+    ax.set(xlabel=f'error: {error_label(result.problem)} [m/s²]',
+           title='Candidates (green: accepted)')
     ax.legend(fontsize=8, loc='upper left', bbox_to_anchor=(1.01, 1.0))
     ax.grid(alpha=0.3, axis='x')
     return _save(fig, path)
