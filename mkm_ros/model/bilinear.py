@@ -14,8 +14,9 @@ reconstruction (Huang, "Vehicle Crash Mechanics", 2002, ch. 2-3: spring-mass mod
 elasto-plastic unloading; Pawlus, Karimi, Robbersmyr 2011 on Kelvin-type single-mass models).
 Each phase is a linear damped oscillator, solved in closed form (complex exponentials, any
 damping); the phase changes (d' = 0, then F = 0) are found on the output grid and refined by
-bisection. Vectorised over P parameter sets; SAE X forward: the body acceleration -F/M is
-negative while the barrier pushes the car back.
+safeguarded Newton steps (bisection where a step would leave the bracket). Vectorised over P
+parameter sets; SAE X forward: the body acceleration -F/M is negative while the barrier pushes
+the car back.
 """
 from __future__ import annotations
 
@@ -25,7 +26,7 @@ import numpy as np
 
 PARAMETERS = ('k', 'unloading_ratio', 'c', 't0')
 UNITS = {'k': 'N/m', 'unloading_ratio': '', 'c': 'N*s/m', 't0': 's'}
-_BISECTIONS = 48
+_NEWTON = 12  # refinement steps of a root from its grid bracket (quadratic: to rounding)
 
 
 @dataclass
@@ -71,12 +72,21 @@ class _Oscillator:
         e1, e2 = a * np.exp(l1 * tau), b * np.exp(l2 * tau)
         return (e1 + e2).real, (l1 * e1 + l2 * e2).real
 
+    def rates(self, tau):
+        """(y', y'') at times tau (P, 1): a root's function and its slope."""
+        shape = (-1,) + (1,) * (np.ndim(tau) - 1)
+        l1, l2 = self.l1.reshape(shape), self.l2.reshape(shape)
+        e1, e2 = self.a.reshape(shape) * np.exp(l1 * tau), self.b.reshape(shape) * np.exp(l2 * tau)
+        return (l1 * e1 + l2 * e2).real, (l1 * l1 * e1 + l2 * l2 * e2).real
 
-def _first_root(func, t_grid: np.ndarray) -> np.ndarray:
+
+def _first_root(func, slope, t_grid: np.ndarray) -> np.ndarray:
     """Return the first tau > 0 (P,) where func(tau) turns <= 0.
 
-    func(tau (P, T)) -> (P, T); searched on the grid t_grid (T,), then by bisection; inf where
-    it stays positive over the grid.
+    func(tau (P, T)) -> (P, T); searched on the grid t_grid (T,), then refined in its bracket
+    by Newton steps with slope(tau (P, 1)) -> (func, its derivative), each step kept inside
+    the bracket (a bisection where it would leave it); inf where func stays positive over the
+    grid.
     """
     p = func(np.zeros((1, 1))).shape[0]
     grid = np.broadcast_to(t_grid[None, 1:], (p, t_grid.size - 1))
@@ -85,12 +95,16 @@ def _first_root(func, t_grid: np.ndarray) -> np.ndarray:
     found = hit.any(axis=1)
     j = np.argmax(hit, axis=1)
     lo, hi = t_grid[j], t_grid[j + 1]  # vals[:, j] is at t_grid[j + 1]
-    for _ in range(_BISECTIONS):
-        mid = 0.5 * (lo + hi)
-        neg = func(mid[:, None])[:, 0] <= 0.0
-        hi = np.where(neg, mid, hi)
-        lo = np.where(neg, lo, mid)
-    return np.where(found, hi, np.inf)
+    x = hi.copy()
+    for _ in range(_NEWTON):
+        f, d = (arr[:, 0] for arr in slope(x[:, None]))
+        neg = f <= 0.0
+        hi = np.where(neg, x, hi)
+        lo = np.where(neg, lo, x)
+        with np.errstate(divide='ignore', invalid='ignore'):
+            step = x - f / d
+        x = np.where((step >= lo) & (step <= hi), step, 0.5 * (lo + hi))  # a root: stays
+    return np.where(found, x, np.inf)
 
 
 def simulate_bilinear(params, mass_kg: float, v0_mps: float, t_s) -> BilinearResponse:
@@ -101,12 +115,13 @@ def simulate_bilinear(params, mass_kg: float, v0_mps: float, t_s) -> BilinearRes
     horizon = t - t[0]
     m = float(mass_kg)
     load = _Oscillator(m, c, k, np.zeros_like(k), np.full_like(k, v0_mps))
-    t1 = _first_root(lambda tau: load.state(tau)[1], horizon)  # d' = 0: largest crush
+    t1 = _first_root(lambda tau: load.state(tau)[1], load.rates, horizon)  # d' = 0: max crush
     d_max = load.state(np.where(np.isfinite(t1), t1, 0.0))[0]
     ku = r * k
     d_p = d_max * (1.0 - 1.0 / r)  # permanent crush
     unload = _Oscillator(m, c, ku, d_max - d_p, np.zeros_like(k))
-    t2 = _first_root(lambda tau: _unload_force(unload, ku, c, tau), horizon)  # F = 0
+    t2 = _first_root(lambda tau: _unload_force(unload, ku, c, tau),  # F = 0: separation
+                     lambda tau: _unload_slope(unload, ku, c, tau), horizon)
 
     tau = t[None, :] - t0[:, None]
     unloads = np.isfinite(t1)
@@ -138,3 +153,11 @@ def _unload_force(osc: _Oscillator, ku, c, tau):
     y, v = osc.state(tau)
     shape = (-1,) + (1,) * (np.ndim(tau) - 1)
     return ku.reshape(shape) * y + c.reshape(shape) * v
+
+
+def _unload_slope(osc: _Oscillator, ku, c, tau):
+    """(F, F') of the unloading force at tau (P, 1)."""
+    y, v = osc.state(tau)
+    acc = osc.rates(tau)[1]
+    ku, c = ku[:, None], c[:, None]
+    return ku * y + c * v, ku * v + c * acc
