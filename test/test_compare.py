@@ -91,14 +91,14 @@ def test_compare_reads_the_effort_as_a_force_and_older_recordings_as_acceleratio
     mcap, out = tmp_path / 'run.mcap', tmp_path / 'cmp.json'
     _record(mcap, problem, [('r-base', 'baseline', problem.x_init)], effort_unit=unit)
     assert main(['compare', str(mcap), '--json', str(out)]) == 0
-    if unit is None:  # no masses in the event: scored on the body acceleration alone
-        problem = build_problem(load_settings(default_config_path(),
-                                              {'objective.weights.barrier_force': 0.0}),
-                                load_acd(None))
-    ref = evaluate(problem, problem.simulate(problem.x_init))
+    body = build_problem(load_settings(default_config_path(),
+                                       {'objective.weights.barrier_force': 0.0}), load_acd(None))
+    both = evaluate(problem, problem.simulate(problem.x_init))  # the default: + load cells
+    alone = evaluate(body, body.simulate(body.x_init))
+    assert abs(both['error'] - alone['error']) > 1.0  # the two scorings are told apart
+    ref = both if unit == 'N' else alone  # no masses in the event: the body alone
     got = json.loads(out.read_text())['runs'][0]['metrics']
     assert got['error'] == pytest.approx(ref['error'], rel=1e-12)
-    assert ('barrier_force' in problem.objective.names) == (unit == 'N')
     if unit == 'N':  # the load cells scored against sum m_i a_i of the recorded masses
         assert got['signals']['barrier_force']['weight'] == 1.0
         assert got['signals']['barrier_force']['rmse'] == pytest.approx(
