@@ -70,6 +70,29 @@ def test_closed_form_phases_match_an_ode_integration():
     assert np.all(resp.max_crush_s > resp.contact_s)
 
 
+def test_a_stiff_unloading_separates_at_its_first_force_zero_within_a_grid_step():
+    # ku = 1e11 N/m rings faster than the 1 ms grid: the force crosses zero three times in
+    # the first step after the largest crush; the car separates at the first (found by review)
+    k, ratio, c, t0 = 1.0e8, 1000.0, 100.0, 0.01
+    resp = simulate_bilinear(np.array([k, ratio, c, t0]), MASS, V0, np.arange(301) * 1e-3)
+    t_max, t_sep = resp.max_crush_s[0], resp.separation_s[0]
+    # by hand, underdamped both ways: loading from d = 0 at V0, its largest crush d_max, then the
+    # unloading from d - d_p = d_max / r at rest, F = ku (d - d_p) + c d', d_p = d_max (1 - 1/r)
+    def rates(kappa):
+        wn, zeta = np.sqrt(kappa / MASS), c / (2.0 * np.sqrt(MASS * kappa))
+        return zeta * wn, wn * np.sqrt(1.0 - zeta ** 2)
+
+    s1, w1 = rates(k)
+    t_load = np.linspace(0.0, 2.0 * np.pi / w1, 400_001)
+    d_max = (V0 / w1 * np.exp(-s1 * t_load) * np.sin(w1 * t_load)).max()
+    s2, w2 = rates(ratio * k)
+    tau = np.linspace(0.0, 1e-3, 200_001)
+    y = (d_max / ratio) * np.exp(-s2 * tau) * (np.cos(w2 * tau) + s2 / w2 * np.sin(w2 * tau))
+    v = np.gradient(y, tau)
+    first = tau[np.argmax(ratio * k * y + c * v <= 0.0)]
+    assert 0.0 < first < 0.5e-3 and t_sep - t_max == pytest.approx(first, abs=1e-8)
+
+
 def test_fit_recovers_known_bilinear_parameters():
     truth = (8.2e5, 6.0, 2.2e4, 0.003)
     t = np.arange(-0.01, 0.16, 1e-4)

@@ -14,9 +14,9 @@ reconstruction (Huang, "Vehicle Crash Mechanics", 2002, ch. 2-3: spring-mass mod
 elasto-plastic unloading; Pawlus, Karimi, Robbersmyr 2011 on Kelvin-type single-mass models).
 Each phase is a linear damped oscillator, solved in closed form (complex exponentials, any
 damping); the phase changes (d' = 0, then F = 0) are found on the output grid and refined by
-safeguarded Newton steps (bisection where a step would leave the bracket). Vectorised over P
-parameter sets; SAE X forward: the body acceleration -F/M is negative while the barrier pushes
-the car back.
+bisection, then safeguarded Newton steps (bisection where a step would leave the bracket).
+Vectorised over P parameter sets; SAE X forward: the body acceleration -F/M is negative while
+the barrier pushes the car back.
 """
 from __future__ import annotations
 
@@ -26,7 +26,8 @@ import numpy as np
 
 PARAMETERS = ('k', 'unloading_ratio', 'c', 't0')
 UNITS = {'k': 'N/m', 'unloading_ratio': '', 'c': 'N*s/m', 't0': 's'}
-_NEWTON = 12  # refinement steps of a root from its grid bracket (quadratic: to rounding)
+_BISECTIONS = 10  # halvings of a root's grid bracket first (1 ms -> 1 us: one root left in it)
+_NEWTON = 6  # then safeguarded Newton steps (quadratic: to rounding)
 
 
 @dataclass
@@ -83,10 +84,11 @@ class _Oscillator:
 def _first_root(func, slope, t_grid: np.ndarray) -> np.ndarray:
     """Return the first tau > 0 (P,) where func(tau) turns <= 0.
 
-    func(tau (P, T)) -> (P, T); searched on the grid t_grid (T,), then refined in its bracket
-    by Newton steps with slope(tau (P, 1)) -> (func, its derivative), each step kept inside
-    the bracket (a bisection where it would leave it); inf where func stays positive over the
-    grid.
+    func(tau (P, T)) -> (P, T); searched on the grid t_grid (T,), its bracket halved
+    _BISECTIONS times (a stiff unloading can ring several times within one grid step: the
+    halvings keep the sign change they follow, as bisection alone did), then refined by Newton
+    steps with slope(tau (P, 1)) -> (func, its derivative), each kept inside the bracket (a
+    halving where it would leave it); inf where func stays positive over the grid.
     """
     p = func(np.zeros((1, 1))).shape[0]
     grid = np.broadcast_to(t_grid[None, 1:], (p, t_grid.size - 1))
@@ -95,6 +97,11 @@ def _first_root(func, slope, t_grid: np.ndarray) -> np.ndarray:
     found = hit.any(axis=1)
     j = np.argmax(hit, axis=1)
     lo, hi = t_grid[j], t_grid[j + 1]  # vals[:, j] is at t_grid[j + 1]
+    for _ in range(_BISECTIONS):
+        mid = 0.5 * (lo + hi)
+        neg = func(mid[:, None])[:, 0] <= 0.0
+        hi = np.where(neg, mid, hi)
+        lo = np.where(neg, lo, mid)
     x = hi.copy()
     for _ in range(_NEWTON):
         f, d = (arr[:, 0] for arr in slope(x[:, None]))
