@@ -78,6 +78,7 @@ def test_a_stiff_unloading_separates_at_its_first_force_zero_within_a_grid_step(
     t_max, t_sep = resp.max_crush_s[0], resp.separation_s[0]
     # by hand, underdamped both ways: loading from d = 0 at V0, its largest crush d_max, then the
     # unloading from d - d_p = d_max / r at rest, F = ku (d - d_p) + c d', d_p = d_max (1 - 1/r)
+
     def rates(kappa):
         wn, zeta = np.sqrt(kappa / MASS), c / (2.0 * np.sqrt(MASS * kappa))
         return zeta * wn, wn * np.sqrt(1.0 - zeta ** 2)
