@@ -93,8 +93,8 @@ def score_run(r: RecordedRun, acd, settings) -> tuple[dict, np.ndarray, np.ndarr
     dt = float(r.start.get('dt_s') or np.median(np.diff(r.t_s)))
     t = np.arange(0.0, r.t_s[-1] + dt / 2, dt)
     kind = r.start.get('scenario_kind', 'barrier')
-    a = r.a
-    accel = np.interp(t, r.t_s, a[:, 0])
+    every = np.column_stack([np.interp(t, r.t_s, col) for col in r.a.T])
+    accel = every[:, 0]
     deform = np.interp(t, r.t_s, crush_m(r.x, kind))
     target = Target.from_acd(acd, t, settings['objective.window_end_s'])
     if r.start.get('effort_unit') is None:  # recorded before the masses were: body only
@@ -102,7 +102,6 @@ def score_run(r: RecordedRun, acd, settings) -> tuple[dict, np.ndarray, np.ndarr
             deform
     weights = {n: settings[f'objective.weights.{n}'] for n in ('body_accel', 'barrier_force')}
     weights['deformation'] = settings['objective.deformation_weight']
-    every = np.column_stack([np.interp(t, r.t_s, col) for col in a.T])
     metrics = recorded_metrics(target, kind, acd.impact_speed_mps, dt, every, deform,
                                r.start['masses_kg'], weights)
     return metrics, t, accel, deform

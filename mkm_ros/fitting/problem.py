@@ -105,10 +105,10 @@ def score(body_accel: np.ndarray, deformation: np.ndarray, stable: np.ndarray, t
     """Error per parameter set, m/s², from the body acceleration and deformation alone.
 
     For a response known only by those two curves: the objective with weights body_accel 1
-    and deformation ``deformation_weight``, the model body
-    acceleration filtered like the data (``fitting.objective``). body_accel, deformation: (P, T)
-    on ``target.t_s``; stable: (P,). Unstable sets score +inf. A problem's own objective
-    (``FitProblem.score``) may weight more signals.
+    and deformation ``deformation_weight``, the model body acceleration filtered like the data
+    (``fitting.objective``). body_accel, deformation: (P, T) on ``target.t_s``; stable: (P,).
+    Unstable sets score +inf. A problem's own objective (``FitProblem.score``) may weight more
+    signals.
     """
     weights = {'body_accel': 1.0}
     if deformation_weight > 0 and 'deformation' in target.signals:

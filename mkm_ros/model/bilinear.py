@@ -64,21 +64,23 @@ class _Oscillator:
         self.a = (v0 - self.l2 * y0) / (self.l1 - self.l2)
         self.b = y0 - self.a
 
-    def state(self, tau):
-        """(y, y') at times tau (P,) or (P, T) after the start."""
+    def _terms(self, tau):
+        """(l1, l2, a e^(l1 tau), b e^(l2 tau)) at times tau (P,) or (P, T) after the start."""
         tau = np.asarray(tau, float)
         shape = (-1,) + (1,) * (tau.ndim - 1)
         l1, l2 = self.l1.reshape(shape), self.l2.reshape(shape)
         a, b = self.a.reshape(shape), self.b.reshape(shape)
-        e1, e2 = a * np.exp(l1 * tau), b * np.exp(l2 * tau)
+        return l1, l2, a * np.exp(l1 * tau), b * np.exp(l2 * tau)
+
+    def state(self, tau):
+        """(y, y') at times tau (P,) or (P, T) after the start."""
+        l1, l2, e1, e2 = self._terms(tau)
         return (e1 + e2).real, (l1 * e1 + l2 * e2).real
 
-    def rates(self, tau):
-        """(y', y'') at times tau (P, 1): a root's function and its slope."""
-        shape = (-1,) + (1,) * (np.ndim(tau) - 1)
-        l1, l2 = self.l1.reshape(shape), self.l2.reshape(shape)
-        e1, e2 = self.a.reshape(shape) * np.exp(l1 * tau), self.b.reshape(shape) * np.exp(l2 * tau)
-        return (l1 * e1 + l2 * e2).real, (l1 * l1 * e1 + l2 * l2 * e2).real
+    def derivatives(self, tau):
+        """(y, y', y'') at times tau: a root's function and its slope."""
+        l1, l2, e1, e2 = self._terms(tau)
+        return (e1 + e2).real, (l1 * e1 + l2 * e2).real, (l1 * l1 * e1 + l2 * l2 * e2).real
 
 
 def _first_root(func, slope, t_grid: np.ndarray) -> np.ndarray:
@@ -122,7 +124,8 @@ def simulate_bilinear(params, mass_kg: float, v0_mps: float, t_s) -> BilinearRes
     horizon = t - t[0]
     m = float(mass_kg)
     load = _Oscillator(m, c, k, np.zeros_like(k), np.full_like(k, v0_mps))
-    t1 = _first_root(lambda tau: load.state(tau)[1], load.rates, horizon)  # d' = 0: max crush
+    t1 = _first_root(lambda tau: load.state(tau)[1],  # d' = 0: the largest crush
+                     lambda tau: load.derivatives(tau)[1:], horizon)
     d_max = load.state(np.where(np.isfinite(t1), t1, 0.0))[0]
     ku = r * k
     d_p = d_max * (1.0 - 1.0 / r)  # permanent crush
@@ -164,7 +167,6 @@ def _unload_force(osc: _Oscillator, ku, c, tau):
 
 def _unload_slope(osc: _Oscillator, ku, c, tau):
     """(F, F') of the unloading force at tau (P, 1)."""
-    y, v = osc.state(tau)
-    acc = osc.rates(tau)[1]
+    y, v, acc = osc.derivatives(tau)
     ku, c = ku[:, None], c[:, None]
     return ku * y + c * v, ku * v + c * acc
