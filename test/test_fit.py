@@ -203,7 +203,7 @@ def test_the_fit_scores_the_body_channels_alone_with_the_same_bits(kind):
     if kind == 'barrier':
         both = build_problem(load_settings(default_config_path()), load_acd(None))
         assert both.objective.body_outputs  # the load cells: the total force, same bits
-        assert problem._outputs == both._outputs == 'body'
+        assert problem._outputs['outputs'] == both._outputs['outputs'] == 'body'
         full = both.simulate(x)
         assert np.array_equal(both.errors(x), both.score(full))
         assert np.array_equal(both.residuals(x), both.objective.residuals(full))
@@ -214,3 +214,11 @@ def test_the_fit_scores_the_body_channels_alone_with_the_same_bits(kind):
         body = both.simulate(x, outputs='body')
         assert np.array_equal(body.total_force_N, total_force(full.a, full.chain.m))
         assert np.array_equal(body.body_accel_mps2, full.body_accel_mps2)
+        # the multi-signal fit: the engine mass' acceleration on the body path too
+        multi = build_problem(load_settings(default_config_path(),
+                                            {'objective.weights.engine_accel': 1.0}),
+                              load_acd(None))
+        assert multi.objective.body_outputs and multi._outputs['engine'] == 3
+        full = multi.simulate(x)
+        assert np.array_equal(multi.errors(x), multi.score(full))
+        assert np.array_equal(multi.residuals(x), multi.objective.residuals(full))

@@ -202,6 +202,7 @@ def test_body_outputs_are_the_full_ones(kind):
     k[3, 2] = -1.0  # an invalid set is zeroed in both
     full = simulate(chain, k, c, sc)
     body = simulate(chain, k, c, sc, outputs='body')
+    assert body.engine_accel_mps2 is None
     assert np.array_equal(body.stable, full.stable) and not body.stable[3]
     assert np.array_equal(body.body_accel_mps2, full.body_accel_mps2)
     assert np.allclose(body.deformation_m, full.deformation_m, rtol=0, atol=1e-12)
@@ -209,6 +210,11 @@ def test_body_outputs_are_the_full_ones(kind):
     # the total force sum m_i a_i (the barrier force), summed as total_force sums a full run
     assert np.array_equal(body.total_force_N, total_force(full.a, chain.m))
     assert not body.total_force_N[3].any() and np.abs(body.total_force_N).max() > 1e4
+    for mass in (3, 6):  # any one more mass, the front one included: a full run's bits
+        extra = simulate(chain, k, c, sc, outputs='body', engine=mass)
+        assert np.array_equal(extra.engine_accel_mps2, full.a[..., mass])
+        assert np.array_equal(extra.body_accel_mps2, body.body_accel_mps2)
+        assert np.array_equal(extra.total_force_N, body.total_force_N)
 
 
 @pytest.mark.parametrize('kind', ['force', 'barrier'])

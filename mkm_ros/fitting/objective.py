@@ -124,12 +124,13 @@ class Objective:
 
     @property
     def body_outputs(self) -> bool:
-        """Whether ``outputs='body'`` gives all it scores (the body acceleration, the force).
+        """Whether ``outputs='body'`` gives all it scores (body, force, engine acceleration).
 
-        Those channels of a BodyResponse are bit for bit those of a full SimResult (its crush is
-        summed otherwise, equal to about 1e-13 m only: a weighted deformation reads every mass).
+        Those channels of a BodyResponse (the engine's with ``engine=self.engine``) are bit for
+        bit those of a full SimResult (its crush is summed otherwise, equal to about 1e-13 m
+        only: a weighted deformation reads every mass).
         """
-        return set(self.names) <= {'body_accel', 'barrier_force'}
+        return set(self.names) <= {'body_accel', 'barrier_force', 'engine_accel'}
 
     def _project(self, name: str, a: np.ndarray) -> np.ndarray:
         """Signal ``name`` (P, T) of accelerations a (P, T, N): a body, force or engine curve."""
@@ -177,17 +178,21 @@ class Objective:
         return y - self._zero(name, lead, zero_samples)
 
     def curves(self, a: np.ndarray, deformation: np.ndarray | None = None,
-               lead: np.ndarray | None = None, force: np.ndarray | None = None) -> dict:
+               lead: np.ndarray | None = None, force: np.ndarray | None = None,
+               engine: np.ndarray | None = None) -> dict:
         """Return {name: (P, T)} the scored model signals, each filtered like its data.
 
         The signals of one CFC class go through one filter call. lead: as for ``model_signal``.
-        force: the (P, T) barrier force when a holds the body alone (a BodyResponse's).
+        force, engine: the (P, T) barrier force and engine acceleration when a holds the body
+        alone (a BodyResponse's).
         """
+        given = {'barrier_force': force, 'engine_accel': engine}
+
         def unfiltered(name):
-            if name == 'barrier_force' and force is not None:
-                return force
-            if name == 'barrier_force' and a.shape[-1] != self.masses_kg.size:
-                raise ValueError('a response of the body alone has no barrier force')
+            if given.get(name) is not None:
+                return given[name]
+            if name != 'body_accel' and a.shape[-1] != self.masses_kg.size:
+                raise ValueError(f'a response of the body alone has no {name}')
             return self._project(name, a)
 
         raw = {s.name: (np.asarray(deformation) if s.name == 'deformation' else
@@ -237,13 +242,14 @@ class Objective:
     def residuals(self, sim) -> np.ndarray:
         """(P, N) residual vectors of a chain SimResult (a BodyResponse if ``body_outputs``)."""
         return self.residuals_of(self.curves(_accel(sim), sim.deformation_m,
-                                             getattr(sim, 'lead_a', None), _force(sim)),
+                                             getattr(sim, 'lead_a', None), *_body_extras(sim)),
                                  sim.stable)
 
     def errors(self, sim) -> np.ndarray:
         """(P,) errors, m/s², of a chain SimResult (a BodyResponse if ``body_outputs``)."""
         return self.errors_of(self.curves(_accel(sim), sim.deformation_m,
-                                          getattr(sim, 'lead_a', None), _force(sim)), sim.stable)
+                                          getattr(sim, 'lead_a', None), *_body_extras(sim)),
+                              sim.stable)
 
 
 def _accel(sim) -> np.ndarray:
@@ -287,6 +293,11 @@ def build_objective(target, weights: dict, chain, scenario_kind: str, dt_s: floa
                      chain.m, engine, dt_s, ref)
 
 
-def _force(sim) -> np.ndarray | None:
-    """(P, T) barrier force of a BodyResponse (None: a SimResult, whose accelerations give it)."""
-    return None if getattr(sim, 'a', None) is not None else getattr(sim, 'total_force_N', None)
+def _body_extras(sim) -> tuple:
+    """(force, engine): a BodyResponse's (P, T) barrier force and engine acceleration.
+
+    (None, None) for a SimResult, whose accelerations give both.
+    """
+    if getattr(sim, 'a', None) is not None:
+        return None, None
+    return getattr(sim, 'total_force_N', None), getattr(sim, 'engine_accel_mps2', None)

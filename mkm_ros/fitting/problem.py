@@ -175,16 +175,19 @@ class FitProblem:
 
     def errors(self, x: np.ndarray) -> np.ndarray:
         """Evaluate the PSO objective: (P, 2E) candidates → (P,) errors in m/s²."""
-        return self.score(self.simulate(x, outputs=self._outputs))
+        return self.score(self.simulate(x, **self._outputs))
 
     def residuals(self, x: np.ndarray) -> np.ndarray:
         """Evaluate the polish's objective: (P, 2E) candidates → (P, N) residuals, |r| = error."""
-        return self.objective.residuals(self.simulate(x, outputs=self._outputs))
+        return self.objective.residuals(self.simulate(x, **self._outputs))
 
     @property
-    def _outputs(self) -> str:
+    def _outputs(self) -> dict:
         """What the objective reads: the body channels alone are several times cheaper."""
-        return 'body' if self.objective.body_outputs else 'all'
+        if not self.objective.body_outputs:
+            return {'outputs': 'all'}
+        engine = self.objective.engine if 'engine_accel' in self.objective.names else None
+        return {'outputs': 'body', 'engine': engine}
 
     def score(self, sim: SimResult) -> np.ndarray:
         """(P,) errors, m/s², of an unfiltered chain response (filtered here like the data)."""

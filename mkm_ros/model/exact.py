@@ -172,14 +172,15 @@ def _outputs(chain, k, c, sc, lanes: _Lanes, ys, held, coms) -> SimResult:
     return SimResult(sc.t_s, x, v, a, np.ascontiguousarray(held.T), stable, chain, sc)
 
 
-def simulate_exact(chain: Chain, k, c, sc: Scenario, outputs: str = 'all'):
+def simulate_exact(chain: Chain, k, c, sc: Scenario, outputs: str = 'all',
+                   engine: int | None = None):
     """Run the exact linear path for checked (P, E) k and c: compiled when numba is there.
 
-    outputs: 'all' (SimResult) or 'body' (BodyResponse).
+    outputs: 'all' (SimResult) or 'body' (BodyResponse, with mass ``engine``'s acceleration).
     """
     if not jit.compiled():
         res = simulate_exact_numpy(chain, k, c, sc)
-        return res if outputs == 'all' else res.body()
+        return res if outputs == 'all' else res.body(engine)
     from mkm_ros.model import exact_kernel
     barrier = sc.kind == 'barrier'
     sub = int(sc.substeps)
@@ -187,11 +188,12 @@ def simulate_exact(chain: Chain, k, c, sc: Scenario, outputs: str = 'all'):
     args = (chain.m, k, c, 0.0 if barrier else float(sc.force_N), barrier, float(sc.v0_mps),
             sc.dt_s / sub, steps, sub, sc.n_samples)
     if outputs == 'body':
-        body, crush, contact, force = exact_kernel.run(*args, full=False)
+        body, crush, contact, force, eng = exact_kernel.run(
+            *args, full=False, engine=-1 if engine is None else int(engine))
         with np.errstate(invalid='ignore'):
             stable = (np.isfinite(body).all(axis=1) & np.isfinite(crush).all(axis=1)
                       & (np.abs(crush).max(axis=1) < BLOWUP_M))
-        return BodyResponse(sc.t_s, body, crush, contact, stable, chain, sc, force)
+        return BodyResponse(sc.t_s, body, crush, contact, stable, chain, sc, force, eng)
     x, v, a, contact = exact_kernel.run(*args)
     with np.errstate(invalid='ignore'):
         stable = np.isfinite(x).all(axis=(1, 2)) & (np.abs(x).max(axis=(1, 2)) < BLOWUP_M)

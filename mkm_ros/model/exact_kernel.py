@@ -25,12 +25,14 @@ from mkm_ros.model.lanes import LANES, expm_levels, mat_vec, padded
 FRACTION_BITS = 10  # contact changes are located to 1/1024 of a step
 
 
-def run(m, k, c, force_n, barrier, v0, h, steps, sub, n_out, full=True):
+def run(m, k, c, force_n, barrier, v0, h, steps, sub, n_out, full=True, engine=-1):
     """Integrate P sets (k, c (P, E) checked).
 
     full: returns x, v, a (P, T, N) and contact (P, T); else body acceleration (P, T), crush
-    (P, T) (see ``result.crush_m``), contact and the total force sum_i m_i a_i (P, T), N, summed
-    as ``result.total_force`` sums the accelerations of a full run (the same bits).
+    (P, T) (see ``result.crush_m``), contact, the total force sum_i m_i a_i (P, T), N, summed
+    as ``result.total_force`` sums the accelerations of a full run (the same bits), and the
+    acceleration (P, T) of mass ``engine`` (0-based; None when engine < 0), the same bits as a
+    full run's.
     """
     p, e = k.shape
     pad = -(-p // LANES) * LANES
@@ -40,21 +42,23 @@ def run(m, k, c, force_n, barrier, v0, h, steps, sub, n_out, full=True):
     ct[:, :p] = c.T
     if full:
         x, v, a = (np.empty((e + 1, n_out, pad)) for _ in range(3))
-    else:  # crush into x, total force into v, body acceleration into a
-        x, v, a = (np.empty((1, n_out, pad)) for _ in range(3))
+    else:  # crush into x, total force into v, body (and engine) acceleration into a
+        x, v = (np.empty((1, n_out, pad)) for _ in range(2))
+        a = np.empty((2 if engine >= 0 else 1, n_out, pad))
     contact = np.empty((n_out, pad), dtype=np.bool_)
-    _batch(m, kt, ct, force_n, barrier, v0, h, steps, sub, x, v, a, contact, full)
+    _batch(m, kt, ct, force_n, barrier, v0, h, steps, sub, x, v, a, contact, full, engine)
     # C order (P, T, N) like every SimResult: reductions downstream then give the same bits
     # whichever path produced the arrays
     if not full:
-        return tuple(np.ascontiguousarray(arr.T) for arr in (a[0, :, :p], x[0, :, :p],
-                                                             contact[:, :p], v[0, :, :p]))
+        return tuple(None if arr is None else np.ascontiguousarray(arr.T)
+                     for arr in (a[0, :, :p], x[0, :, :p], contact[:, :p], v[0, :, :p],
+                                 a[1, :, :p] if engine >= 0 else None))
     return tuple(np.ascontiguousarray(arr[..., :p].transpose(2, 1, 0)) for arr in (x, v, a)) + (
         np.ascontiguousarray(contact[:, :p].T),)
 
 
 @njit(error_model='numpy')
-def _batch(m, kt, ct, force_n, barrier, v0, h, steps, sub, x, v, a, contact, full):
+def _batch(m, kt, ct, force_n, barrier, v0, h, steps, sub, x, v, a, contact, full, engine):
     e, pad = kt.shape
     s = 2 * e + 1
     cols = padded(s)
@@ -71,7 +75,7 @@ def _batch(m, kt, ct, force_n, barrier, v0, h, steps, sub, x, v, a, contact, ful
                 mode_matrix(m, kg, cg, force_n, held, work[6])
                 expm_levels(work[6], h, levels, powers[int(held)], work)
         _group(m, kg, cg, force_n, barrier, v0, h, steps, sub, levels, powers, x.reshape(-1),
-               v.reshape(-1), a.reshape(-1), contact, g0, full)
+               v.reshape(-1), a.reshape(-1), contact, g0, full, engine)
 
 
 @njit(error_model='numpy')
@@ -98,10 +102,11 @@ def mode_matrix(m, k, c, force_n, held, out):
 
 @njit(error_model='numpy')
 def _group(m, k, c, force_n, barrier, v0, h, steps, sub, levels, powers, x, v, a, contact,
-           g0, full):
+           g0, full, engine):
     """Step one group of LANES sets over the whole run, writing columns g0.. of the outputs.
 
-    All masses when full, else body acceleration into a, crush into x, total force into v.
+    All masses when full, else body acceleration into a, crush into x, total force into v
+    (and mass ``engine``'s acceleration into a's second row).
     """
     e = k.shape[0]
     s = 2 * e + 1
@@ -126,7 +131,7 @@ def _group(m, k, c, force_n, barrier, v0, h, steps, sub, levels, powers, x, v, a
     g = np.zeros(LANES)
     scratch = np.zeros((3, LANES))
     _record(y, free, held, m, m_inv, k, c, force_n, com, w, 0.0, x, v, a, contact, g0, 0,
-            scratch, full, barrier)
+            scratch, full, barrier, engine)
     due = sub
     for step in range(1, steps):
         mat_vec(pf, yf, ynf, s, cols)
@@ -139,7 +144,7 @@ def _group(m, k, c, force_n, barrier, v0, h, steps, sub, levels, powers, x, v, a
         yf, ynf = ynf, yf
         if step == due:
             _record(y, free, held, m, m_inv, k, c, force_n, com, w, step * h, x, v, a, contact,
-                    g0, step // sub, scratch, full, barrier)
+                    g0, step // sub, scratch, full, barrier, engine)
             due += sub
 
 
@@ -264,15 +269,20 @@ def _switch_mode(y, held, m, com, w, t):
 # inlined into the step loop, like _switching
 @njit(error_model='numpy', inline='always')
 def _record(y, free, held, m, m_inv, k, c, force_n, com, w, t, x, v, a, contact, g0, col,
-            scratch, full, barrier):
-    """Output sample col: every mass (``_sample``) or only what an objective reads."""
+            scratch, full, barrier, engine):
+    """Output sample col: every mass (``_sample``) or only what an objective reads.
+
+    That is the body acceleration, the crush, the total force and, for engine >= 0, the
+    acceleration of mass ``engine`` (a's second row).
+    """
     if full:
         _sample(y, free, held, m_inv, k, c, force_n, com, w, t, x, v, a, contact, g0, col,
                 scratch)
         return
     e = k.shape[0]
-    pad = contact.shape[1]
+    n_t, pad = contact.shape
     base = uint64(col * pad + g0)
+    second = base + uint64(n_t * pad)  # the engine's row of a
     for lane in range(LANES):
         crush = 0.0  # x_1 - x_N, the sum of the compressions
         x_front = 0.0
@@ -295,8 +305,13 @@ def _record(y, free, held, m, m_inv, k, c, force_n, com, w, t, x, v, a, contact,
                 total = acc * m[0]
             else:
                 total = total + acc * m[i]
+            if i == engine:
+                a[second + uint64(lane)] = acc
             behind = ahead
-        total = total + (free[lane] * ((behind - force_n) * m_inv[e])) * m[e]
+        front = free[lane] * ((behind - force_n) * m_inv[e])
+        if engine == e:
+            a[second + uint64(lane)] = front
+        total = total + front * m[e]
         v[base + uint64(lane)] = total
         contact[col, g0 + lane] = held[lane]
 

@@ -50,7 +50,8 @@ class BodyResponse:
 
     The body acceleration (P, T), m/s², SAE X (negative while decelerating), the crush (P, T),
     m (see ``crush_m``), contact (P, T) and stable (P,), on the grid t_s, and the total force
-    (P, T), N (``total_force``: the barrier force in the barrier scenario). Duck-types the
+    (P, T), N (``total_force``: the barrier force in the barrier scenario), and where asked
+    for, one more mass' acceleration (P, T), m/s² (the engine accelerometer's). Duck-types the
     properties of SimResult a score uses.
     """
 
@@ -62,6 +63,7 @@ class BodyResponse:
     chain: Chain
     scenario: Scenario
     total_force_N: np.ndarray | None = None
+    engine_accel_mps2: np.ndarray | None = None
 
 
 @dataclass
@@ -160,11 +162,12 @@ class SimResult:
             os.unlink(tmp)
             raise
 
-    def body(self) -> BodyResponse:
-        """Return the objective's view of this result."""
+    def body(self, engine: int | None = None) -> BodyResponse:
+        """Return the objective's view of this result (with mass ``engine``'s acceleration)."""
         return BodyResponse(self.t_s, self.body_accel_mps2, self.deformation_m, self.contact,
                             self.stable, self.chain, self.scenario,
-                            total_force(self.a, np.asarray(self.chain.m, float)))
+                            total_force(self.a, np.asarray(self.chain.m, float)),
+                            None if engine is None else self.a[..., engine].copy())
 
     def rows(self, start: int, stop: int) -> 'SimResult':
         """Parameter sets start..stop-1 as a SimResult of their own (views)."""

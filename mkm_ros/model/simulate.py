@@ -26,7 +26,8 @@ __all__ = ['SCENARIOS', 'BodyResponse', 'ElementLaw', 'LegacyLaw', 'Scenario', '
 
 
 def simulate(chain: Chain, k, c, scenario: Scenario, *, laws: Sequence[ElementLaw] = (),
-             law_params: Sequence[np.ndarray] = (), outputs: str = 'all'):
+             law_params: Sequence[np.ndarray] = (), outputs: str = 'all',
+             engine: int | None = None):
     """Simulate P parameter sets of ``chain`` in ``scenario``.
 
     k: stiffness, N/m, (P, E) or (E,); c: damping, N·s/m, same shape. ``laws`` adds extra element
@@ -34,7 +35,8 @@ def simulate(chain: Chain, k, c, scenario: Scenario, *, laws: Sequence[ElementLa
     ``law_params``. Invalid sets (k <= 0, c < 0, non-finite) and sets whose integration blew up
     come back with ``stable`` False and zero responses. outputs: 'all' returns a SimResult;
     'body' a BodyResponse (body acceleration, crush and total force only: what an objective
-    reads, several times cheaper to write out on the exact path).
+    reads, several times cheaper to write out on the exact path); ``engine`` (0-based) adds
+    that mass' acceleration to it.
     """
     if len(law_params) != len(laws):
         raise InputError(f'law_params: {len(law_params)} parameter arrays for {len(laws)} laws')
@@ -42,16 +44,18 @@ def simulate(chain: Chain, k, c, scenario: Scenario, *, laws: Sequence[ElementLa
         raise InputError(f"outputs: 'all' or 'body' (got '{outputs}')")
     if laws or scenario.has_history:
         res = simulate_stepping(chain, k, c, scenario, laws, law_params)
-        return res if outputs == 'all' else res.body()
+        return res if outputs == 'all' else res.body(engine)
     k, c, valid = checked_batch(k, c, chain.n_elements)
-    res = simulate_exact(chain, k, c, scenario, outputs)
+    res = simulate_exact(chain, k, c, scenario, outputs, engine)
     res.stable &= valid
     bad = ~res.stable
     if bad.any():
         if outputs == 'all':
             arrays = (res.x, res.v, res.a)
         else:
-            arrays = (res.body_accel_mps2, res.deformation_m, res.total_force_N)
+            arrays = (res.body_accel_mps2, res.deformation_m, res.total_force_N,
+                      res.engine_accel_mps2)
         for arr in arrays:
-            arr[bad] = 0.0
+            if arr is not None:
+                arr[bad] = 0.0
     return res
