@@ -20,7 +20,8 @@ from mkm_ros.fitting.fit import fit
 from mkm_ros.fitting.study import (PAPER_BASE, PAPER_SWEEPS, FitTask, Setting, SettingStats,
                                    Sweep, collect, compare, expand_acd, nested, paired, plan_study,
                                    run_fit_task, welch)
-from mkm_ros.reporting.study import comparison_table, conclusion, on_bound_table, sweep_table
+from mkm_ros.reporting.study import (_paper_error, comparison_table, conclusion, on_bound_table,
+                                     sweep_table)
 
 BARRIER = str(default_config_path('barrier_nhtsa.yaml'))
 TINY_SWEEPS = (Sweep('Ni', 'iterations', (3, 5)), Sweep('Np', 'particles', (4, 6)),
@@ -166,11 +167,11 @@ def test_study_cli_writes_tables_and_plots(engine, tmp_path, capsys):
     assert '### Appendix A: iterations Ni' in text and 'Rule: two settings differ' in text
 
 
-def _fake(errors_by_setting, on_bound=()):
+def _fake(errors_by_setting, on_bound=(), base=Setting(20, 5, 0.9), overrides=None):
     """A collected study from given errors (no fitting): tests the statistics and the text."""
     sweeps = (Sweep('Ni', 'iterations', (10, 20, 30)),)
     plan = plan_study(BARRIER, None, range(1, 1 + len(errors_by_setting[10])), sweeps,
-                      Setting(20, 5, 0.9))
+                      base, overrides)
     outs = []
     for setting, seed in plan.runs:
         e = errors_by_setting[setting.iterations][seed - 1]
@@ -202,6 +203,22 @@ def test_welch_matches_scipy_and_the_conclusion_states_the_rule():
     assert on_bound_table(result)[1] == [['k1', '100', '0', '100'], ['c1', '0', '0', '0']]
     verdicts = {r[1]: r[-1] for r in comparison_table(result)[1]}
     assert verdicts == {'10': 'yes', '30': 'no'}
+
+
+def test_the_conclusion_names_the_error_the_study_fitted():
+    """The paper's procedure fits the body acceleration alone; a study told to fit the load cells
+    too says so and leaves the paper's body RMSEs out of its comparisons."""
+    errs = {10: [5.0, 5.2], 20: [3.0, 3.1], 30: [3.1, 2.8]}
+    paper = _fake(errs, base=PAPER_BASE)
+    assert paper.plan.objective_names == ('body_accel',)
+    assert 'error = RMSE of body acceleration' in conclusion(paper)
+    assert _paper_error(paper.plan, paper.plan.sweeps[0], 80) is not None
+    both = _fake(errs, base=PAPER_BASE, overrides={'objective.weights.barrier_force': 1.0})
+    assert both.plan.objective_names == ('body_accel', 'barrier_force')
+    text = conclusion(both)
+    assert "the fit's objective over body_accel, barrier_force" in text
+    assert 'RMSE of body acceleration, m/s²;' not in text
+    assert _paper_error(both.plan, both.plan.sweeps[0], 80) is None
 
 
 def test_welch_needs_two_runs_and_handles_identical_errors():

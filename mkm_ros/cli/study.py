@@ -7,7 +7,8 @@ Myvi (config/paper_myvi.yaml) and the barrier fit (config/barrier_nhtsa.yaml), a
 crash data. Writes OUT/<config name>/: study.md (appendix-style tables with the paper's
 single-run errors beside ours, Welch t-tests, Table 3 style peaks, conclusion), sweep_*.csv,
 comparisons.csv, peaks.csv, runs.csv and response and convergence PNGs; prints study.md.
-error = RMSE of body acceleration, m/s². Exit status 1 if any fit failed (the rest complete).
+error = RMSE of body acceleration, m/s² (the paper's procedure; the fit's objective where --set
+weights more signals). Exit status 1 if any fit failed (the rest complete).
 """
 from __future__ import annotations
 

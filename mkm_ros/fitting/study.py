@@ -10,6 +10,7 @@ error: RMSE of vehicle-body acceleration, model vs ACD, m/s² (``mkm_ros.fitting
 from __future__ import annotations
 
 import dataclasses
+import functools
 import glob
 import math
 import warnings
@@ -152,6 +153,11 @@ class StudyPlan:
     def problem(self) -> FitProblem:
         """Build the study's fit problem, PSO options aside, to re-simulate the best runs."""
         return FitTask(self.config, self.acd, PAPER_PROCEDURE + self.overrides).problem()
+
+    @functools.cached_property
+    def objective_names(self) -> tuple[str, ...]:
+        """The signals the study's error scores: ('body_accel',) unless --set weights others."""
+        return tuple(self.problem().objective.names)
 
 
 def plan_study(config, acd=None, seeds: Sequence[int] = range(1, 11),

@@ -3,8 +3,9 @@
 Also the study's files (CSV, Markdown, PNG, staged in an output set) and the summary table of
 a campaign.
 
-error: RMSE of vehicle-body acceleration, m/s². Parameters in the tables are in kN/m and
-kN·s/m like the paper's; everything else is SI.
+error: RMSE of vehicle-body acceleration, m/s² (the paper's; with other signals weighted by
+--set, the fit's objective over them, and the paper's errors are then not shown). Parameters
+in the tables are in kN/m and kN·s/m like the paper's; everything else is SI.
 """
 from __future__ import annotations
 
@@ -76,8 +77,11 @@ def sweep_table(result: StudyResult, sweep: Sweep) -> tuple[list[str], list[list
 
 
 def _paper_error(plan: StudyPlan, sweep: Sweep, value) -> float | None:
-    """Return the paper's single-run error of this cell, only where our setting is its."""
-    if plan.base != PAPER_BASE:
+    """Return the paper's single-run error of this cell, only where our setting is its.
+
+    None too where the error scores more than the body acceleration (the paper's is its RMSE).
+    """
+    if plan.base != PAPER_BASE or plan.objective_names != ('body_accel',):
         return None
     return PAPER_ERRORS.get(sweep.name, {}).get(value)
 
@@ -173,7 +177,7 @@ def conclusion(result: StudyResult) -> str:
            f'the runs are nested (the Ni sweep: with one seed a shorter run is the start of the '
            f'longer one, so more iterations never do worse). Each setting is tested against '
            f'{plan.base.label} ({who}) where the sweep holds it, else against the sweep\'s lowest '
-           f'mean. error = RMSE of body acceleration, m/s²; {len(plan.seeds)} seeds per setting.']
+           f'mean. error = {_error_text(plan)}; {len(plan.seeds)} seeds per setting.']
     base = result.stats.get(plan.base)
     for sweep in plan.sweeps:
         settings = sweep.settings(plan.base)
@@ -234,6 +238,15 @@ def conclusion(result: StudyResult) -> str:
     if failures:
         out.append(f'{len(failures)} run(s) failed and are left out: ' + '; '.join(failures) + '.')
     return '\n\n'.join(out) + '\n'
+
+
+def _error_text(plan: StudyPlan) -> str:
+    """Name the study's error: the paper's body RMSE, or the objective set by --set."""
+    if plan.objective_names == ('body_accel',):
+        return 'RMSE of body acceleration, m/s²'
+    return (f'the fit\'s objective over {", ".join(plan.objective_names)} (RMS_body x '
+            'sqrt(sum_s w_s (RMSE_s / RMS_s)^2)), m/s², not the paper\'s body RMSE (its errors '
+            'are left out)')
 
 
 def _bound_text(result: StudyResult, name: str, fraction: float) -> str:
