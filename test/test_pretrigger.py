@@ -4,6 +4,7 @@ Data from test/kelvin_truth.py (blind): a two-mass car whose body feels the barr
 (its damper), recorded from 30 ms before contact, with the data's clock set so that contact
 falls at t = 0 (a quiet record before it) or 6 ms before t = 0 (a trigger that fires late).
 """
+import dataclasses
 from types import SimpleNamespace
 
 import numpy as np
@@ -25,28 +26,33 @@ PRE = 300  # samples before contact: 30 ms
 
 
 def _record(contact_s: float, pre: int = PRE, filtered: bool = False,
-            zero: str = 'pretrigger'):
+            zero: str = 'pretrigger', noise: float = 0.01, force: bool = False):
     """(model, noise) of the truth on a clock where first contact is at contact_s.
 
     filtered: the channel through a phaseless 2-pole Butterworth at 100 Hz (scipy's, run
     forward and back: this file's own stand-in for a CFC 60 channel), stated as CFC 60.
     zero: the lab's zero, 'none', 'pretrigger' (the mean of the record before t = 0 taken
-    off, as J211 asks) or 'offset' (a constant 4.1 m/s² left in).
+    off, as J211 asks) or 'offset' (a constant 4.1 m/s² left in). noise: the body channel's,
+    a share of its peak. force: a load-cell wall too (its own 1 % noise, zeroed alike).
     """
-    t, a, x, _ = two_mass_barrier(M_BODY, M_FRONT, K, C, V0, 0.15, DT)
+    t, a, x, wall = two_mass_barrier(M_BODY, M_FRONT, K, C, V0, 0.15, DT)
     t = np.concatenate([DT * np.arange(-pre, 0), t]) + contact_s
     a = np.concatenate([np.zeros(pre), a])
-    a = a + ar1_noise(np.random.default_rng(5), a.size, 0.01 * np.abs(a).max(), 0.5)
+    a = a + ar1_noise(np.random.default_rng(5), a.size, noise * np.abs(a).max(), 0.5)
+    wall = np.concatenate([np.zeros(pre), wall])
+    wall = wall + ar1_noise(np.random.default_rng(6), a.size, 0.01 * np.abs(wall).max(), 0.5)
     if zero == 'pretrigger' and pre:
-        a = a - a[t < 0.0].mean()
+        a, wall = a - a[t < 0.0].mean(), wall - wall[t < 0.0].mean()
     elif zero == 'offset':
         a = a + 4.1
     meta = {}
     if filtered:
         b, den = butter(2, 100.0, fs=1.0 / DT)
-        a, meta = filtfilt(b, den, a), {'accel_cfc': '60'}
+        a, wall = filtfilt(b, den, a), filtfilt(b, den, wall)
+        meta = {'accel_cfc': '60', 'barrier_force_cfc': '60'}
     x = np.concatenate([np.zeros(pre), x])
-    acd = AcdData(t, a, x, V0, M_BODY + M_FRONT, meta, 'two-mass truth')
+    acd = AcdData(t, a, x, V0, M_BODY + M_FRONT, meta, 'two-mass truth',
+                  barrier_force_N=wall if force else None)
     problem = build_problem(load_settings(None, {
         'model.preset': 'two_mass', 'model.masses_kg': [M_BODY, M_FRONT],
         'model.scale_to_test_mass': False, 'k1': K, 'c1': C}), acd)
@@ -70,6 +76,33 @@ def test_a_late_trigger_shows_in_the_record_before_t0_and_a_quiet_record_refutes
     why = contact_misses(_cand(quiet, -0.006), SimpleNamespace(noise=noise))
     assert len(why) == 1 and 'does not show it' in why[0] and '-6.00 ms' in why[0]
     assert contact_misfit(_cand(quiet, 0.003), noise) is None  # contact after t = 0: no claim
+
+
+@pytest.mark.parametrize('filtered', [False, True])
+def test_the_load_cells_before_t0_show_a_late_trigger_the_body_channel_hides_in_its_noise(
+        filtered):
+    # a raw body channel with 20 % noise says too little on 6 ms (filtered to CFC 60 it still
+    # shows it); the load-cell wall (1 % noise) feels the contact from its first instant:
+    # fitted, its record before t = 0 is evidence too, added to the body's; on a quiet record
+    # it refutes a claimed early contact
+    late, noise = _record(-0.006, noise=0.2, force=True, filtered=filtered)
+    assert 'barrier_force' in late.problem.objective.names
+    found = contact_misfit(_cand(late, -0.006), noise)
+    body, cells = found['channels']['body_accel'], found['channels']['barrier_force']
+    if not filtered:
+        assert body['delta_chi2'] > MAX_DELTA_BIC, body  # alone it would not be accepted
+    assert cells['delta_chi2'] < 10 * MAX_DELTA_BIC, cells
+    assert found['delta_chi2'] == pytest.approx(body['delta_chi2'] + cells['delta_chi2'])
+    assert contact_misses(_cand(late, -0.006), SimpleNamespace(noise=noise)) == []
+    quiet, noise = _record(0.0, noise=0.2, force=True, filtered=filtered)
+    found = contact_misfit(_cand(quiet, -0.006), noise)
+    assert found['channels']['barrier_force']['delta_chi2'] > -MAX_DELTA_BIC
+    why = contact_misses(_cand(quiet, -0.006), SimpleNamespace(noise=noise))
+    assert len(why) == 1 and '(body and load cells)' in why[0]
+    held = _record(-0.006, noise=0.2, force=True, filtered=filtered)[0]
+    held.problem.objective = dataclasses.replace(  # held out: the body's evidence alone
+        held.problem.objective, signals=held.problem.objective.signals[:1])
+    assert list(contact_misfit(_cand(held, -0.006), noise)['channels']) == ['body_accel']
 
 
 def test_without_a_record_before_t0_an_early_contact_has_no_support():

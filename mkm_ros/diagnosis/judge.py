@@ -100,9 +100,10 @@ def contact_misses(cand, before) -> list[str]:
         return [f'{head}: {found["why"]}']
     if found['delta_chi2'] <= MAX_DELTA_BIC:
         return []
+    what = ' (body and load cells)' if len(found['channels']) > 1 else ''
     return [f'{head}: the record before t = 0 does not show it (chi-square '
-            f'{found["delta_chi2"]:+.1f} on N_eff {found["n_eff"]:.0f} against contact at t = 0, '
-            f'needs {MAX_DELTA_BIC:+.0f} or less)']
+            f'{found["delta_chi2"]:+.1f}{what} on N_eff {found["n_eff"]:.0f} against contact at '
+            f't = 0, needs {MAX_DELTA_BIC:+.0f} or less)']
 
 
 def judge(cand, ref, n_eff: float, before=None) -> tuple[bool, list[str]]:

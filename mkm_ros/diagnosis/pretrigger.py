@@ -21,7 +21,8 @@ from __future__ import annotations
 import numpy as np
 
 from mkm_ros.diagnosis.residual import PRE_TRIGGER_GUARD_END, PRE_TRIGGER_GUARD_START
-from mkm_ros.signals.cfc import filter_model_pulse
+from mkm_ros.model.result import total_force
+from mkm_ros.signals.cfc import MINUS_3DB_RATIO, filter_model_pulse
 
 OFFSET = 'time_offset.offset_s'
 MIN_SAMPLES = 10  # data samples a window (and the noise before the contact) needs
@@ -33,11 +34,16 @@ def contact_misfit(cand, noise) -> dict | None:
     ``cand``: a diagnosis Candidate; ``noise``: residual.Noise of the data (its rate of
     independent samples, and its level where the record before the claimed contact is too
     short to measure one). Returns None without a time offset below 0; else {'offset_s',
-    'delta_chi2', 'n_eff', 'window_s', 'sigma_mps2', 'why'}, delta_chi2 None where nothing can
-    show the contact (``why`` says what is missing). σ is measured on the record before the
-    claimed contact (and its filter's smear, PRE_TRIGGER_GUARD_END / CFC), robustly (1.4826
-    MAD), so a pulse under way does not raise the noise it is judged against; each prediction
-    is compared up to a constant (a bias the data's zero removal left).
+    'delta_chi2', 'n_eff', 'window_s', 'sigma_mps2', 'why', 'channels'}, delta_chi2 None where
+    nothing can show the contact (``why`` says what is missing). σ is measured on the record
+    before the claimed contact (and its filter's smear, PRE_TRIGGER_GUARD_END / CFC), robustly
+    (1.4826 MAD), so a pulse under way does not raise the noise it is judged against; each
+    prediction is compared up to a constant (a bias the data's zero removal left).
+
+    Where the objective fits the summed barrier load cells, their record before t = 0 is
+    evidence too, and the more direct one: the wall feels the contact at once, the body
+    accelerometer only through the chain. Its Δχ² (on its own noise, measured the same way)
+    is added to the body's; ``channels`` gives each one's {'delta_chi2', 'n_eff', 'sigma'}.
     """
     if not any(e.name == 'time_offset' for e in cand.effects):
         return None
@@ -47,43 +53,73 @@ def contact_misfit(cand, noise) -> dict | None:
     if tau >= 0.0:
         return None
     problem = model.problem
-    t_d, a_d = np.asarray(problem.acd.t_s, float), np.asarray(problem.acd.accel_mps2, float)
-    cfc = problem.target.signals['body_accel'].cfc
+    out = {'offset_s': tau, 'delta_chi2': None, 'n_eff': 0.0, 'window_s': 0.0,
+           'sigma_mps2': None, 'why': '', 'channels': {}}
+    x0 = np.array(cand.x, float)
+    x0[i] = 0.0
+    sim = model.simulate(np.vstack([cand.x, x0]))  # the transform's lead_a: motion before 0
+    channels = {'body_accel': (problem.acd.accel_mps2, sim.a[..., 0], sim.lead_a[..., 0])}
+    force = problem.acd.barrier_force_N
+    if 'barrier_force' in problem.objective.names and force is not None:
+        m = np.asarray(problem.chain.m, float)
+        channels['barrier_force'] = (force, total_force(sim.a, m), total_force(sim.lead_a, m))
+    dt = problem.scenario.dt_s
+    for name, (data, body, lead) in channels.items():
+        # independent samples a second: the body channel's as the residual counts them, the
+        # load cells' from their own CFC class the same way
+        cfc = problem.target.signals[name].cfc
+        per_second = (noise.n_eff / (noise.n * dt) if name == 'body_accel' else
+                      min(1.0 / dt, 2.0 * MINUS_3DB_RATIO * cfc) if cfc else 1.0 / dt)
+        found = _channel(problem, name, np.asarray(data, float), body, lead, tau, per_second,
+                         noise.rms_mps2 if name == 'body_accel' else None)
+        if isinstance(found, str):
+            if name == 'body_accel':
+                return dict(out, why=found)
+            continue  # the load cells cannot say: the body's evidence alone
+        out['channels'][name] = found
+    body = out['channels']['body_accel']
+    total = sum(c['delta_chi2'] for c in out['channels'].values())
+    return dict(out, delta_chi2=float(total),
+                n_eff=sum(c['n_eff'] for c in out['channels'].values()),
+                window_s=body['window_s'], sigma_mps2=body['sigma'])
+
+
+def _channel(problem, name, data, pred, lead, tau, per_second, fallback_sigma):
+    """One channel's Δχ² of the early contact against contact at t = 0, or why there is none.
+
+    pred, lead: the model's (2, T) and (2, L) unfiltered signal after and before t = 0, the
+    candidate's row first, contact at t = 0 second. Returns {'delta_chi2', 'n_eff', 'sigma',
+    'window_s'} or a string saying what is missing.
+    """
+    t_d = np.asarray(problem.acd.t_s, float)
+    cfc = problem.target.signals[name].cfc
     dt = problem.scenario.dt_s
     pad = int(np.ceil(2.0 / (cfc * dt))) if cfc else 0  # filter_model_pulse's zeros
     # ... then a zero step and the claimed contact's steps before t = 0 (the window begins a
     # step before the claim)
     keep = pad + 1 + int(np.ceil(-tau / dt))
-    ok = (t_d < 0.0) & np.isfinite(a_d)
+    ok = (t_d < 0.0) & np.isfinite(data)
     if cfc:
         ok &= t_d > t_d[0] + PRE_TRIGGER_GUARD_START / cfc  # the data filter's start-up
     pre = ok & (t_d >= -keep * dt)
     quiet = ok & (t_d < tau - (PRE_TRIGGER_GUARD_END / cfc if cfc else dt))
-    out = {'offset_s': tau, 'delta_chi2': None, 'n_eff': 0.0, 'window_s': 0.0,
-           'sigma_mps2': None, 'why': ''}
     if pre.sum() < MIN_SAMPLES:
-        return dict(out, why='no record before t = 0 to show it')
+        return 'no record before t = 0 to show it'
+    sigma = fallback_sigma
     if quiet.sum() >= MIN_SAMPLES:
-        rest = a_d[quiet] - np.median(a_d[quiet])
+        rest = data[quiet] - np.median(data[quiet])
         sigma = 1.4826 * float(np.median(np.abs(rest)))
-    else:
-        sigma = noise.rms_mps2 if noise is not None else None
     if not sigma:
-        return dict(out, why=f'the record before the contact ({1e3 * (tau - t_d[0]):.1f} ms) '
-                             'is too short to measure its noise')
-    x0 = np.array(cand.x, float)
-    x0[i] = 0.0
-    sim = model.simulate(np.vstack([cand.x, x0]))  # the transform's lead_a: motion before 0
-    body = sim.a[..., 0]
-    lead = np.concatenate([np.zeros((2, 1)), sim.lead_a[..., 0]], axis=1)
-    preds = (filter_model_pulse(body, dt, cfc, lead, keep) if cfc
-             else np.concatenate([lead, body], axis=1))
-    grid = dt * np.arange(-keep, sim.t_s.size)
+        return (f'the record before the contact ({1e3 * (tau - t_d[0]):.1f} ms) is too short '
+                'to measure its noise')
+    lead = np.concatenate([np.zeros((2, 1)), lead], axis=1)
+    preds = (filter_model_pulse(pred, dt, cfc, lead, keep) if cfc
+             else np.concatenate([lead, pred], axis=1))
+    grid = dt * np.arange(-keep, pred.shape[1])
     y_tau, y_0 = (np.interp(t_d[pre], grid, p, left=0.0) for p in preds)
     window = float(-t_d[pre][0])
-    per_second = noise.n_eff / (noise.n * dt)  # independent samples per second of the channel
     n_eff = max(1.0, min(float(pre.sum()), window * per_second))
-    a = a_d[pre]
+    a = data[pre]
     change = np.var(a - y_tau) - np.var(a - y_0)
-    return dict(out, delta_chi2=float(n_eff * change / sigma ** 2), n_eff=n_eff,
-                window_s=window, sigma_mps2=sigma)
+    return {'delta_chi2': float(n_eff * change / sigma ** 2), 'n_eff': n_eff, 'sigma': sigma,
+            'window_s': window}
