@@ -210,6 +210,9 @@ def test_body_outputs_are_the_full_ones(kind):
     # the total force sum m_i a_i (the barrier force), summed as total_force sums a full run
     assert np.array_equal(body.total_force_N, total_force(full.a, chain.m))
     assert not body.total_force_N[3].any() and np.abs(body.total_force_N).max() > 1e4
+    for bad, outputs in ((7, 'body'), (-1, 'body'), (3, 'all')):
+        with pytest.raises(InputError, match='engine: a mass index 0..6'):
+            simulate(chain, k, c, sc, outputs=outputs, engine=bad)
     for mass in (3, 6):  # any one more mass, the front one included: a full run's bits
         extra = simulate(chain, k, c, sc, outputs='body', engine=mass)
         assert np.array_equal(extra.engine_accel_mps2, full.a[..., mass])

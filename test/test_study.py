@@ -218,6 +218,7 @@ def test_the_conclusion_names_the_error_the_study_fitted():
     text = conclusion(both)
     assert "the fit's objective over body_accel, barrier_force" in text
     assert 'RMSE of body acceleration, m/s²;' not in text
+    assert 'The paper itself reports' in conclusion(paper) and 'The paper itself' not in text
     assert _paper_error(both.plan, both.plan.sweeps[0], 80) is None
 
 

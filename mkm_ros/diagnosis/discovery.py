@@ -7,9 +7,17 @@ times the vehicle mass (F = -M·a1, the rigid-body estimate). Against the crush 
 travel since contact, m), its rate V (m/s) and the largest crush so far Dmax, a candidate basis
 of compression and rate terms (``BASIS``: powers of D, V and V|V|, the sign of V, loading and
 unloading switches, gap-activated terms max(D - g, 0) at gaps across the measured crush) is
-regressed sparsely with pysindy's STLSQ (sequentially thresholded least squares, refit on the
-support; columns normalised), over a path of thresholds; the support with the lowest BIC on
-the effective sample size is the discovered law.
+regressed sparsely with pysindy's STLSQ (sequentially thresholded least squares, columns
+normalised) over a path of thresholds, each support refitted by least squares; the support with
+the lowest BIC on the effective sample size is the discovered law. The basis is filtered as the
+force channel was (zero outside the contact): the filter is linear, so a law in the basis is
+then regressed exactly, the damper's step at contact included. The contact ends at the end
+of the rebound, or where the force falls through CONTACT_END of its peak after the largest
+crush if that comes first. On a blind rigid car against a quadratic spring and damper (no
+linear part, test/test_discovery_blind.py; 36 draws of mass, speed, law and 1-3 % noise,
+from the load cells and from the acceleration) the law's two terms within 10 / 15 % came out
+at 28 of 36 draws, at 9 of 36 with the unfiltered basis and the rebound's end alone (at 25
+with only the end changed).
 
 The law then enters the chain as an effect (``DiscoveredLaw``): a load path between the body
 and the front mass carrying gain·F(D, V, Dmax), D = x1 - xN, refitted with the chain's k and c
@@ -22,13 +30,14 @@ import numpy as np
 
 from mkm_ros.model.extended import Effect, EffectParam
 from mkm_ros.model.laws import compile_law
-from mkm_ros.signals.cfc import MINUS_3DB_RATIO
+from mkm_ros.signals.cfc import MINUS_3DB_RATIO, filter_model_pulse
 
 THRESHOLDS = np.geomspace(0.05, 3.0, 16)  # STLSQ thresholds: coefficients of unit-norm terms
 #                                          fitted to the unit-norm force
 GAPS = (0.25, 0.5, 0.75)  # gap-activated terms at these fractions of the measured crush
 N_TERMS = 11
 LINEAR_TERMS = (0, 3)  # D and V: what the chain's own springs and dampers already are
+CONTACT_END = 0.05  # the contact ends where the force falls through this share of its peak
 
 
 def _features(d, v, dmax, crush: float) -> np.ndarray:
@@ -56,7 +65,9 @@ def implied_force(problem) -> dict | None:
     """Return the force the structure carries, its crush and crush rate, from the data.
 
     The structure's force (N, compressive positive), crush D (m) and its rate V (m/s) on the
-    model grid while the car is in contact; None when the data cannot give them.
+    model grid while the car is in contact; None when the data cannot give them. cfc: the
+    force channel's stated class (what the basis is filtered with; None: unfiltered, as the
+    objective compares it), bandwidth_cfc: the class that counts its effective samples.
     """
     tg = problem.target
     m = tg.mask
@@ -68,17 +79,24 @@ def implied_force(problem) -> dict | None:
     barrier = tg.signals.get('barrier_force') if hasattr(tg, 'signals') else None
     body_cfc = tg.signals['body_accel'].cfc if hasattr(tg, 'signals') else None
     if barrier is not None and problem.scenario.kind == 'barrier' and barrier.mask[m].all():
-        force, source, cfc = -barrier.data[m], 'barrier_force', barrier.cfc or body_cfc
+        force, source, cfc = -barrier.data[m], 'barrier_force', barrier.cfc
     else:
         force, source, cfc = -problem.chain.total_mass_kg * a, 'body_accel x vehicle mass', \
             body_cfc
-    # in contact: up to the end of the rebound (velocity at its minimum after the crush)
+    # in contact: up to the end of the rebound (velocity at its minimum after the crush), or
+    # before, where the force has fallen through CONTACT_END of its peak after the largest
+    # crush: a car that leaves the wall fast (an elastic structure) flies free at a rebound
+    # velocity whose noise puts its minimum anywhere in the flight, where the crush falls
+    # through zero and every term of the basis but the force is nonzero
     k_max = int(np.argmax(d))
     end = k_max + int(np.argmin(v[k_max:])) + 1
+    left = np.flatnonzero(force[k_max:end] < CONTACT_END * np.max(force))
+    if left.size:
+        end = k_max + int(left[0]) + 1
     if end < 20:
         return None
     return {'d': d[:end], 'v': v[:end], 'force': force[:end], 'source': source,
-            'crush': float(d.max()), 'cfc': cfc}
+            'crush': float(d.max()), 'cfc': cfc, 'bandwidth_cfc': cfc or body_cfc}
 
 
 def discover(problem) -> dict | None:
@@ -94,36 +112,52 @@ def discover(problem) -> dict | None:
         return None
     d, v, f = data['d'], data['v'], data['force']
     theta = _features(d, v, np.maximum.accumulate(d), data['crush'])
+    if data['cfc']:
+        theta = _filtered(theta, problem.scenario.dt_s, data['cfc'])
     n = f.size
-    scale = float(np.linalg.norm(f)) or 1.0  # the force as a unit vector: thresholds then
-    fits = []                                # compare terms by their share of it
+    supports = set()
+    # the force as a unit vector: STLSQ's thresholds then compare terms by their share of it
+    target = f / (float(np.linalg.norm(f)) or 1.0)
     for thr in THRESHOLDS:
         opt = ps.STLSQ(threshold=thr, alpha=1e-9, normalize_columns=True, max_iter=50)
-        opt.fit(theta, f / scale)
-        coef = scale * np.asarray(opt.coef_, float).reshape(-1)
-        if np.any(coef):
-            fits.append(coef)
-    if not fits:
+        opt.fit(theta, target)
+        supports.add(tuple(np.flatnonzero(np.ravel(opt.coef_))))
+    supports.discard(())
+    if not supports:
         return None
     # effective samples of the force curve: a channel filtered to f_3dB carries 2 f_3dB
     # independent samples per second (the same rule as the diagnosis' N_eff); the BIC on them
-    # keeps a law from chasing the curve's wiggles with collinear terms
-    f3db = MINUS_3DB_RATIO * (data['cfc'] or 60)
+    # keeps a law from chasing the curve's wiggles with collinear terms. Each support's
+    # coefficients: least squares on its terms (no shrinkage)
+    f3db = MINUS_3DB_RATIO * (data['bandwidth_cfc'] or 60)
     n_e = max(min(n, 2.0 * f3db * n * problem.scenario.dt_s), 5.0)
     best = None
-    for coef in fits:
+    for support in sorted(supports):
+        cols = list(support)
+        coef = np.zeros(theta.shape[1])
+        coef[cols] = np.linalg.lstsq(theta[:, cols], f, rcond=None)[0]
         rss = float(np.sum((theta @ coef - f) ** 2))
-        p = int(np.count_nonzero(coef))
-        bic = n_e * np.log(max(rss, 1e-300) / n) + p * np.log(n_e)
+        bic = n_e * np.log(max(rss, 1e-300) / n) + len(cols) * np.log(n_e)
         if best is None or bic < best[0]:
             best = (bic, coef, rss)
-    if best is None:
-        return None
     _, coef, rss = best
     terms = [(int(i), float(coef[i])) for i in np.flatnonzero(coef)]
     return dict(terms=terms, crush=data['crush'], source=data['source'],
                 rmse_N=float(np.sqrt(rss / n)),
                 linear=all(i in LINEAR_TERMS for i, _ in terms), **describe(terms))
+
+
+def _filtered(theta: np.ndarray, dt_s: float, cfc: int) -> np.ndarray:
+    """Return the basis (T, N_TERMS) filtered as the force channel is (zero outside contact).
+
+    A law in the basis gives a force sum_i c_i theta_i; the channel's filter is linear, so the
+    filtered force is sum_i c_i filter(theta_i): regressed so, the coefficients are the law's
+    even where the filter smears its steps (the damper's at contact). Outside the contact the
+    law's force is zero (the car flies free), so zeros go before and after the window.
+    """
+    pad = int(np.ceil(2.0 / (cfc * dt_s)))
+    cols = np.concatenate([theta.T, np.zeros((theta.shape[1], pad))], axis=1)
+    return filter_model_pulse(cols, dt_s, cfc)[:, :theta.shape[0]].T
 
 
 def describe(terms) -> dict:

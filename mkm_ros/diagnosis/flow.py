@@ -13,17 +13,20 @@
 3. Candidates: every library effect is fitted in the chain from its starts (the reference with
    the effect off and at its probes, the uniform chain and the anchor's chain at its first
    probe, an effect's own chain at every probe: a load path's crumple zone ahead of the
-   engine, an LM track of its own), all at once. An extended model that nothing moves beyond
-   the effect switched off *is* the reference: every extended model nests the linear chain
-   and never ends worse than it.
+   engine, a time offset's uniform chain, an LM track of its own), all at once. An extended
+   model that nothing moves beyond the effect switched off *is* the reference: every
+   extended model nests the linear chain and never ends worse than it.
 4. Judge (diagnosis.judge): gain, BIC on N_eff, bounds, signatures, a contact before t = 0
-   only where the record before it shows one (diagnosis.pretrigger), held-out signals. Singles
+   only where the record before it shows one (diagnosis.pretrigger: the body's, and the
+   load cells' where they are fitted), held-out signals. Singles
    that contest the choice (BIC within CONTESTED x AMBIGUOUS_BIC of the best) are refitted once
    more each with the same effort; then the lowest BIC is chosen, ambiguous if another is within
    AMBIGUOUS_BIC. A second effect must beat the single refitted with the same effort
    (``pairs``).
 5. Discovery (diagnosis.discovery): when no effect is accepted and the residual is above the
-   floor, a sparse force law fitted to the data's own force-crush curve, judged the same way.
+   floor, or the accepted one leaves it structured, a sparse force law fitted to the data's own
+   force-crush curve, judged the same way; over a partial explanation it is chosen only with a
+   BIC lower by AMBIGUOUS_BIC.
 6. Verdict (diagnosis.judge.verdict), with the single-mass bilinear anchor beside it, and
    which parameters the data determine, before and after (refit.identifiability).
 """
@@ -107,18 +110,20 @@ def run_diagnosis(problem, *, effects=None, substeps: int = DEFAULT_SUBSTEPS, ba
     pairs = []
     left = _analysis(problem, chosen, noise, times, floor) if chosen is not None else None
     if left is not None and left.structured:
+        single = chosen
         chosen, pairs = _pairs(chosen, singles, reference, n_eff, progress, (before, left))
+        if chosen is not single:  # a pair, or the single refitted: what it leaves
+            left = _analysis(problem, chosen, noise, times, floor)
     candidates = singles + pairs
     clock['pairs_s'] = time.perf_counter() - t0
 
     t0 = time.perf_counter()
     discovered = None
-    # a white before at the floor needs no law (the library was tried: a loose floor tests less)
-    if chosen is None and not ambiguous and before.structured:
-        law, discovered = _discovery(linear, reference, n_eff, progress)
-        if law is not None:
-            candidates.append(law)
-            chosen = law if law.qualified else None
+    # a white before at the floor needs no law (the library was tried: a loose floor tests less);
+    # nor does a residual the accepted model leaves white
+    partial = chosen is not None and left is not None and left.structured
+    if not ambiguous and ((chosen is None and before.structured) or partial):
+        chosen, discovered = _compete(chosen, candidates, linear, reference, n_eff, progress)
     clock['discovery_s'] = time.perf_counter() - t0
 
     after = _accept(chosen, singles, problem, noise, times, floor)
@@ -176,6 +181,28 @@ def _accept(chosen, singles, problem, noise, times, floor):
     return _analysis(problem, chosen, noise, times, floor)
 
 
+def _compete(chosen, candidates, linear, reference, n_eff, progress):
+    """Return (the model chosen, the discovery's JSON) with the law from the data considered.
+
+    Without an accepted library model the law is chosen if it qualifies; over a partial
+    explanation (``chosen``, leaving a structured residual) only with a BIC lower by
+    AMBIGUOUS_BIC (clearly better, not a tie). The law joins ``candidates``.
+    """
+    law, discovered = _discovery(linear, reference, n_eff, progress)
+    library = chosen
+    if law is not None:
+        candidates.append(law)
+        if law.qualified and (chosen is None
+                              or law.delta_bic <= chosen.delta_bic - AMBIGUOUS_BIC):
+            chosen = law
+    if law is not None and library is not None:
+        discovered['against'] = {
+            'model': library.name, 'delta_bic': library.delta_bic,
+            'replaced': chosen is not library,
+            'rule': f'replaces the partial explanation with a BIC lower by {AMBIGUOUS_BIC:g}'}
+    return chosen, discovered
+
+
 def _discovery(linear, reference: Candidate, n_eff: float, progress):
     """Fit and judge the discovered law in the chain like a library effect.
 
@@ -209,7 +236,7 @@ def _discovery(linear, reference: Candidate, n_eff: float, progress):
     out = {'formula_text': found['formula_text'], 'formula_symbols': found['formula_symbols'],
            'terms': found['terms_json'], 'source': found['source'],
            'force_rmse_N': found['rmse_N'], 'error': cand.error,
-           'gain': float(cand.x[-1]), 'accepted': cand.qualified}
+           'gain': float(cand.x[-1]), 'accepted': cand.qualified, 'delta_bic': cand.delta_bic}
     return cand, out
 
 

@@ -85,7 +85,7 @@ def contact_misfit(cand, noise) -> dict | None:
 
 
 def _channel(problem, name, data, pred, lead, tau, per_second, fallback_sigma):
-    """One channel's Δχ² of the early contact against contact at t = 0, or why there is none.
+    """Return one channel's Δχ² of the early contact against contact at t = 0, or why not.
 
     pred, lead: the model's (2, T) and (2, L) unfiltered signal after and before t = 0, the
     candidate's row first, contact at t = 0 second. Returns {'delta_chi2', 'n_eff', 'sigma',
@@ -99,8 +99,8 @@ def _channel(problem, name, data, pred, lead, tau, per_second, fallback_sigma):
     # step before the claim)
     keep = pad + 1 + int(np.ceil(-tau / dt))
     ok = (t_d < 0.0) & np.isfinite(data)
-    if cfc:
-        ok &= t_d > t_d[0] + PRE_TRIGGER_GUARD_START / cfc  # the data filter's start-up
+    if cfc and ok.any():  # the data filter's start-up, from the channel's first sample
+        ok &= t_d > t_d[np.flatnonzero(np.isfinite(data))[0]] + PRE_TRIGGER_GUARD_START / cfc
     pre = ok & (t_d >= -keep * dt)
     quiet = ok & (t_d < tau - (PRE_TRIGGER_GUARD_END / cfc if cfc else dt))
     if pre.sum() < MIN_SAMPLES:

@@ -294,7 +294,7 @@ def build_objective(target, weights: dict, chain, scenario_kind: str, dt_s: floa
 
 
 def _body_extras(sim) -> tuple:
-    """(force, engine): a BodyResponse's (P, T) barrier force and engine acceleration.
+    """Return a BodyResponse's (P, T) barrier force and engine acceleration, (force, engine).
 
     (None, None) for a SimResult, whose accelerations give both.
     """

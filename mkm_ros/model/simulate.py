@@ -42,6 +42,9 @@ def simulate(chain: Chain, k, c, scenario: Scenario, *, laws: Sequence[ElementLa
         raise InputError(f'law_params: {len(law_params)} parameter arrays for {len(laws)} laws')
     if outputs not in ('all', 'body'):
         raise InputError(f"outputs: 'all' or 'body' (got '{outputs}')")
+    if engine is not None and not (outputs == 'body' and 0 <= engine < chain.n_masses):
+        raise InputError(f'engine: a mass index 0..{chain.n_masses - 1} of the body outputs '
+                         f"(got {engine} with outputs='{outputs}')")
     if laws or scenario.has_history:
         res = simulate_stepping(chain, k, c, scenario, laws, law_params)
         return res if outputs == 'all' else res.body(engine)

@@ -23,6 +23,15 @@ def error_label(problem) -> str:
     return 'RMSE body acceleration' if len(names) == 1 else 'objective (' + ', '.join(names) + ')'
 
 
+def _against(discovered: dict) -> str:
+    """Say how the discovered law fared against the library's partial explanation."""
+    a = discovered['against']
+    law = discovered.get('delta_bic')
+    return (f'against {a["model"]} (a partial explanation, BIC {a["delta_bic"]:+.1f}): '
+            + ('it replaces it' if a['replaced'] else 'kept, the law is not clearly better')
+            + (f' (the law: BIC {law:+.1f})' if law is not None else ''))
+
+
 def _get(m, *keys):
     for k in keys:
         m = m.get(k) if isinstance(m, dict) else None
@@ -89,6 +98,8 @@ def summary_lines(result) -> list[str]:
                 out.append(f'  {eff}.{name} = {p["value"]:.4g} {p["unit"]}  ({p["meaning"]})')
     if result.discovered:
         out.append(f'discovered law: {result.discovered["formula_text"]}')
+        if result.discovered.get('against'):
+            out.append(f'  {_against(result.discovered)}')
     out += identified_lines(result)
     out.append(f"{'':<40}{'before':>12}{'after':>12}{'data':>10}")
     for label, b, e, d in figures(result):
@@ -238,6 +249,8 @@ def markdown(result, images: list[str]) -> str:
         d = result.discovered
         lines += ['## Discovered law', '', f'{d["formula_text"]}', '', f'`{d["formula_symbols"]}`',
                   '']
+        if d.get('against'):
+            lines += [_against(d) + '.', '']
     if result.before is not None:
         lines += ['## Residual', '', f'Linear chain: {result.before.summary()}.']
         if result.after is not None:

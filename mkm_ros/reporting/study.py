@@ -217,7 +217,7 @@ def conclusion(result: StudyResult) -> str:
         out.append(text + '.')
     repeats = [PAPER_ERRORS[sw.name][getattr(PAPER_BASE, sw.field)] for sw in PAPER_SWEEPS]
     repeats.append(PAPER_TABLE2_ERROR)
-    if plan.base == PAPER_BASE:
+    if plan.base == PAPER_BASE and plan.objective_names == ('body_accel',):
         out.append(f'The paper itself reports {PAPER_BASE.label} four times (appendices A-C '
                    f'and Table 2, each with different parameters, so four runs): errors '
                    f'{", ".join(f"{e:.2f}" for e in repeats)}, a spread of '

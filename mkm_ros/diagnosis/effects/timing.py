@@ -41,7 +41,7 @@ class TimeOffset(Effect):
         clock only moves the delay from the front to the offset where it costs less. The
         uniform chain of the data's stiffness carries none of it: from it at every probe (an
         LM track of its own) the offset is searched where the chain cannot stand in for it.
-        Measured on the blind 8-mass trigger delay with a load-cell wall (fresh seeds 29/30):
+        Measured on the blind 8-mass trigger delay with a load-cell wall (seeds 30 / 29):
         the offset 11.0 and 10.0 ms for 11.6 and 9.3 ms (4.3 and 7.0 ms without this start).
         """
         return uniform
