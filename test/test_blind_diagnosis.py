@@ -126,3 +126,20 @@ def test_blind_case_with_load_cells_gets_its_verdict(name, tmp_path, capsys):
                                                           for c in result['candidates'])
     right, said = score.judge(case, tolerances, result, code)
     assert right, f'{name} with load cells at seed {SEED}: said {said}'
+
+
+@pytest.mark.filterwarnings('ignore')
+def test_a_single_that_fails_its_refit_leaves_no_model_and_the_diagnosis_goes_on(tmp_path,
+                                                                                capsys):
+    # seed 31 of the 7-mass fold with load cells: the plateau refitted with the pairs' effort
+    # fails a rule there, so neither it nor a pair is accepted; the diagnosis crashed there
+    # once (the residual of no model), and must finish with an honest verdict
+    import dataclasses
+    case = dataclasses.replace(next(c for c in cases.CASES if c.name == 'plateau_7m_g'),
+                               with_force=True)
+    result, code, _ = diagnose(case, 31, tmp_path)
+    capsys.readouterr()
+    assert code == 0 and result['status'] in ('unexplained', 'partially_explained',
+                                              'explained', 'discovered', 'ambiguous')
+    assert any(c['effect'] == 'crush_force_plateau' and not c['accepted']
+               for c in result['candidates'])

@@ -182,3 +182,20 @@ def test_a_streamed_late_contact_is_filtered_and_zeroed_as_the_diagnosis_compare
     compared = body_curve(late.problem, late.simulate(x))
     np.testing.assert_array_equal(streamed, compared)
     assert abs(compared[0, 0]) > 1.0  # the zero and the pulse before t = 0 are in both
+
+
+def test_a_contact_between_grid_times_moves_the_response_continuously():
+    # the front's damper steps the barrier force up at contact: shifted by tau across a grid
+    # time, the response must not jump (it did with free flight right up to the grid time,
+    # which left the fitted offsets of the blind trigger cases on whole milliseconds), and at
+    # whole steps it is the model's own samples
+    late, _ = _record(0.0)
+    x = np.array([late.vector([K, C], {'time_offset': [tau]})
+                  for tau in (0.003 - 1e-7, 0.003, 0.003 + 1e-7, 0.0035)])
+    sim = late.simulate(x)
+    force = sim.a[..., 0] * M_BODY + sim.a[..., 1] * M_FRONT
+    jump = np.abs(np.diff(force[:3], axis=0)).max()
+    assert jump < 1e-3 * np.abs(force).max(), jump  # 1e-7 s of shift moves it by ~nothing
+    assert np.abs(force[3] - force[1]).max() > 100 * jump  # ... while half a step does
+    plain = late.simulate(late.vector([K, C], {'time_offset': [0.0]})[None])
+    np.testing.assert_allclose(sim.a[1, 3:], plain.a[0, :-3], rtol=0, atol=1e-9)

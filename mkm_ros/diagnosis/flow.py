@@ -112,8 +112,8 @@ def run_diagnosis(problem, *, effects=None, substeps: int = DEFAULT_SUBSTEPS, ba
     if left is not None and left.structured:
         single = chosen
         chosen, pairs = _pairs(chosen, singles, reference, n_eff, progress, (before, left))
-        if chosen is not single:  # a pair, or the single refitted: what it leaves
-            left = _analysis(problem, chosen, noise, times, floor)
+        if chosen is not single:  # a pair, the single refitted, or none: what it leaves
+            left = None if chosen is None else _analysis(problem, chosen, noise, times, floor)
     candidates = singles + pairs
     clock['pairs_s'] = time.perf_counter() - t0
 

@@ -9,6 +9,21 @@ from mkm_ros.model.extended import Effect, EffectParam
 from mkm_ros.model.simulate import SimResult
 
 
+def _cubic_weights(w: np.ndarray) -> tuple:
+    """Return Keys' cubic convolution weights (a = -1/2) of samples i-1 .. i+2 at i + w.
+
+    A shift between the model's samples interpolated linearly loses up to 5 % of a 100 Hz
+    component at half a 1 ms step; with the jump at contact (the response was free flight
+    right up to a grid time) the error had a local minimum at every whole step: the fitted
+    offsets of the blind trigger cases stopped at whole milliseconds (6.0000, 9.0003, -7.0000
+    ms). The cubic reproduces the samples at whole steps and a smooth pulse between them
+    (Keys 1981, IEEE Trans. ASSP 29: third-order accurate).
+    """
+    w2, w3 = w * w, w * w * w
+    return (0.5 * (-w3 + 2.0 * w2 - w), 1.5 * w3 - 2.5 * w2 + 1.0,
+            0.5 * (-3.0 * w3 + 4.0 * w2 + w), 0.5 * (w3 - w2))
+
+
 class TimeOffset(Effect):
     """A trigger or time-zero error (SAE J211 time zero: first contact).
 
@@ -60,25 +75,35 @@ class TimeOffset(Effect):
         n = sim.t_s.size
         v0 = sim.scenario.v0_mps
         q = (t[None, :] - tau[:, None]) / dt  # fractional model sample of each data time
-        before = q < 0.0
-        q = np.clip(q, 0.0, n - 1.0)
+        touching = q >= 0.0
+        # free flight until a step before contact; from there the interpolation runs from the
+        # state a step before contact to the model's first samples, so that a contact between
+        # two grid times moves the response continuously (a force that steps up at contact, a
+        # damper's, would otherwise jump whenever a grid time crosses it)
+        before = q < -1.0
+        q = np.clip(q, -1.0, n - 1.0)
         i0 = np.minimum(np.floor(q).astype(int), n - 2)
-        w = (q - i0)[..., None]
+        weights = _cubic_weights((q - i0)[..., None])
         rows = np.arange(tau.size)[:, None]
+        # the model's samples i0-1 .. i0+2 in an array with the state a step before contact
+        # first (index 0, repeated before it) and the last sample repeated past the end
+        taps = [np.clip(i0 + j, 0, n) for j in range(4)]
 
-        def shift(arr, pre):  # the steps before t = 0 too
-            out = arr[rows, i0] * (1.0 - w) + arr[rows, i0 + 1] * w
+        def shift(arr, pre, first):  # the steps before t = 0 too
+            ext = np.concatenate([np.broadcast_to(first, arr[:, :1].shape), arr], axis=1)
+            out = sum(wt * ext[rows, tap] for wt, tap in zip(weights, taps))
             return np.where(before[..., None], pre, out)
 
         t_rel = (t[None, :] - tau[:, None])[..., None]
         if sim.scenario.kind == 'barrier':  # the data integrate v0 from their own t = 0
-            x = shift(sim.x, v0 * t_rel) + v0 * tau[:, None, None]
-            v = shift(sim.v, v0)
+            x = shift(sim.x, v0 * t_rel, -v0 * dt) + v0 * tau[:, None, None]
+            v = shift(sim.v, v0, v0)
         else:  # the force scenario starts at rest
-            x, v = shift(sim.x, 0.0), shift(sim.v, 0.0)
-        a = shift(sim.a, 0.0)
-        contact = np.where(before, False, sim.contact[rows, i0])
-        force = None if sim.element_force is None else shift(sim.element_force, 0.0)[:, steps:]
+            x, v = shift(sim.x, 0.0, 0.0), shift(sim.v, 0.0, 0.0)
+        a = shift(sim.a, 0.0, 0.0)
+        contact = np.where(touching, sim.contact[rows, np.maximum(i0, 0)], False)
+        force = (None if sim.element_force is None else
+                 shift(sim.element_force, 0.0, 0.0)[:, steps:])
         return replace(sim, x=x[:, steps:], v=v[:, steps:], a=a[:, steps:],
                        contact=contact[:, steps:], element_force=force,
                        lead_a=a[:, :steps] if steps else None)
