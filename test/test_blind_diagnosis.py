@@ -129,8 +129,8 @@ def test_blind_case_with_load_cells_gets_its_verdict(name, tmp_path, capsys):
 
 
 @pytest.mark.filterwarnings('ignore')
-def test_a_single_that_fails_its_refit_leaves_no_model_and_the_diagnosis_goes_on(tmp_path,
-                                                                                capsys):
+def test_a_single_that_fails_its_refit_leaves_no_model_and_the_diagnosis_goes_on(
+        tmp_path, capsys):
     # seed 31 of the 7-mass fold with load cells: the plateau refitted with the pairs' effort
     # fails a rule there, so neither it nor a pair is accepted; the diagnosis crashed there
     # once (the residual of no model), and must finish with an honest verdict
