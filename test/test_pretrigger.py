@@ -199,3 +199,8 @@ def test_a_contact_between_grid_times_moves_the_response_continuously():
     assert np.abs(force[3] - force[1]).max() > 100 * jump  # ... while half a step does
     plain = late.simulate(late.vector([K, C], {'time_offset': [0.0]})[None])
     np.testing.assert_allclose(sim.a[1, 3:], plain.a[0, :-3], rtol=0, atol=1e-9)
+    assert not sim.a[1, :3].any()  # free flight before contact
+    # positions: free flight at v0 before contact (the body at x = 0 at the data's t = 0), the
+    # model's travel after it, and no jump either
+    np.testing.assert_allclose(sim.x[1, :4, 0], V0 * (0.001 * np.arange(4)), rtol=1e-12)
+    assert np.abs(np.diff(sim.x[:3, :, 0], axis=0)).max() < 1e-5

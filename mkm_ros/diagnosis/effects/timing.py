@@ -64,8 +64,9 @@ class TimeOffset(Effect):
     def transform(self, sim: SimResult, params: np.ndarray) -> SimResult:
         """Return the response delayed by tau = params[:, 0] (s).
 
-        Free flight at v0 before contact, the model's motion after it; positions keep the data's
-        origin (the body at t = 0).
+        Free flight at v0 until a step before contact, the model's motion after it, the step
+        between interpolated (``_cubic_weights``); positions keep the data's origin (the body
+        at t = 0).
         """
         tau = np.asarray(params, float).reshape(-1)
         dt = sim.t_s[1] - sim.t_s[0]
@@ -85,25 +86,26 @@ class TimeOffset(Effect):
         i0 = np.minimum(np.floor(q).astype(int), n - 2)
         weights = _cubic_weights((q - i0)[..., None])
         rows = np.arange(tau.size)[:, None]
-        # the model's samples i0-1 .. i0+2 in an array with the state a step before contact
-        # first (index 0, repeated before it) and the last sample repeated past the end
-        taps = [np.clip(i0 + j, 0, n) for j in range(4)]
+        # the model's samples i0-1 .. i0+2 in an array with the free-flight states two and one
+        # steps before contact first (indices 0, 1) and the last sample repeated past the end
+        taps = [np.minimum(i0 + j + 1, n + 1) for j in range(4)]
 
-        def shift(arr, pre, first):  # the steps before t = 0 too
-            ext = np.concatenate([np.broadcast_to(first, arr[:, :1].shape), arr], axis=1)
+        def shift(arr, pre, early, late):  # the steps before t = 0 too
+            head = [np.broadcast_to(s, arr[:, :1].shape) for s in (early, late)]
+            ext = np.concatenate(head + [arr], axis=1)
             out = sum(wt * ext[rows, tap] for wt, tap in zip(weights, taps))
             return np.where(before[..., None], pre, out)
 
         t_rel = (t[None, :] - tau[:, None])[..., None]
         if sim.scenario.kind == 'barrier':  # the data integrate v0 from their own t = 0
-            x = shift(sim.x, v0 * t_rel, -v0 * dt) + v0 * tau[:, None, None]
-            v = shift(sim.v, v0, v0)
+            x = shift(sim.x, v0 * t_rel, -2.0 * v0 * dt, -v0 * dt) + v0 * tau[:, None, None]
+            v = shift(sim.v, v0, v0, v0)
         else:  # the force scenario starts at rest
-            x, v = shift(sim.x, 0.0, 0.0), shift(sim.v, 0.0, 0.0)
-        a = shift(sim.a, 0.0, 0.0)
+            x, v = shift(sim.x, 0.0, 0.0, 0.0), shift(sim.v, 0.0, 0.0, 0.0)
+        a = shift(sim.a, 0.0, 0.0, 0.0)
         contact = np.where(touching, sim.contact[rows, np.maximum(i0, 0)], False)
         force = (None if sim.element_force is None else
-                 shift(sim.element_force, 0.0, 0.0)[:, steps:])
+                 shift(sim.element_force, 0.0, 0.0, 0.0)[:, steps:])
         return replace(sim, x=x[:, steps:], v=v[:, steps:], a=a[:, steps:],
                        contact=contact[:, steps:], element_force=force,
                        lead_a=a[:, :steps] if steps else None)
