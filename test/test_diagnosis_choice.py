@@ -247,3 +247,39 @@ def test_the_load_path_is_found_with_the_load_cells_fitted_too():
     d = run_diagnosis(problem)
     path = next(c for c in d.candidates if c.name == 'second_load_path')
     assert path.error < 0.85 * d.reference.error and not path.switched_off
+
+
+def test_a_discovered_law_replaces_a_partial_explanation_only_when_clearly_better(monkeypatch):
+    # flow._compete: over an accepted library model that leaves a structured residual the law
+    # from the data wins only with a BIC lower by AMBIGUOUS_BIC; without an accepted model a
+    # qualified law is chosen; an unqualified one never; the JSON says against what
+    from mkm_ros.diagnosis import flow
+    from mkm_ros.diagnosis.judge import AMBIGUOUS_BIC
+
+    def compete(law_bic, qualified=True, library_bic=-40.0):
+        law = SimpleNamespace(name='discovered', delta_bic=law_bic, qualified=qualified)
+        monkeypatch.setattr(flow, '_discovery', lambda *a: (law, {'formula_symbols': 'F'}))
+        library = (None if library_bic is None else
+                   SimpleNamespace(name='second_load_path', delta_bic=library_bic))
+        candidates = []
+        chosen, found = flow._compete(library, candidates, None, None, 50.0, None)
+        assert candidates == [law]
+        return chosen, found, law, library
+
+    chosen, found, law, library = compete(-40.0 - AMBIGUOUS_BIC + 0.5)
+    assert chosen is library and found['against'] == {
+        'model': 'second_load_path', 'delta_bic': -40.0, 'replaced': False,
+        'rule': f'replaces the partial explanation with a BIC lower by {AMBIGUOUS_BIC:g}'}
+    chosen, found, law, _ = compete(-40.0 - AMBIGUOUS_BIC - 0.5)
+    assert chosen is law and found['against']['replaced']
+    chosen, found, law, library = compete(-90.0, qualified=False)
+    assert chosen is library and not found['against']['replaced']
+    chosen, found, law, _ = compete(-12.0, library_bic=None)
+    assert chosen is law and 'against' not in found
+    chosen, _, _, _ = compete(-12.0, qualified=False, library_bic=None)
+    assert chosen is None
+    from mkm_ros.reporting.diagnosis import _against
+    kept = _against({'against': {'model': 'second_load_path', 'delta_bic': -40.0,
+                                 'replaced': False}, 'delta_bic': -45.5})
+    assert kept == ('against second_load_path (a partial explanation, BIC -40.0): kept, the law '
+                    'is not clearly better (the law: BIC -45.5)')
