@@ -178,7 +178,9 @@ def plan_study(config, acd=None, seeds: Sequence[int] = range(1, 11),
             raise InputError(f'{name}: set by the study itself; change the sweeps instead')
     plan = StudyPlan(_absolute(config), None if acd is None else _absolute(acd), seeds,
                      tuple(sweeps), base, extra)
-    plan.problem()  # a bad config or crash-data file fails here, once, before any work
+    # builds the problem: a bad config or crash-data file fails here, once, before any work;
+    # the report's error names then come without building it again
+    plan.objective_names
     for setting in plan.settings:
         for seed in seeds:
             over = (PAPER_PROCEDURE + extra + tuple(setting.overrides().items())
